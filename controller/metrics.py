@@ -1,0 +1,788 @@
+"""Outcome metrics: how well the prescribed force was delivered, and how well the patient moved.
+
+Two families of measures, both computed from what a real H-MAN measures (the handle position and the
+force sensor) and nothing else:
+
+* **Force delivery** — the force error ``f_e = f_h - f_d`` (ilc-prescribed-force Eq. (16),
+  dmp-trajectory-learning Eq. (17)), its RMS and peak, and the papers' integral performance indices
+  ``H = ∫ ‖m f_e‖ dt`` (ilc-prescribed-force Eq. (21)) and ``g = ∫ ‖f_e‖ dt``
+  (dmp-trajectory-learning Eq. (18)); the iteration at which a learning curve settles.
+* **Movement quality** — from the handle trajectory after a 10 Hz zero-lag low-pass: movement time,
+  peak speed, path-length ratio, number of speed peaks, SPARC (Balasubramanian et al. 2015) and LDLJ
+  (Hogan & Sternad 2009).
+
+Notation
+--------
+==============  =====================================================  ==========
+symbol          meaning                                                unit
+==============  =====================================================  ==========
+``t_s``         sample times, shape ``(n_steps,)``, strictly increasing  s
+``x_m``         handle position, shape ``(n_steps, n_dims)``           m
+``f_h_n``       measured patient force on the handle                   N
+``f_d_n``       prescribed (desired) interaction force                 N
+``f_e``         force error ``f_h - f_d``                              N
+``m``           weight of the ilc index (the robot mass by default)    kg
+``v``           speed ``‖ẋ‖`` after the low-pass                       m/s
+``T``           movement duration                                      s
+``fs``          sampling rate ``1 / Δt``                               Hz
+==============  =====================================================  ==========
+
+Arrays of forces and positions may be given as ``(n_steps,)`` for a 1-D movement; they are treated as
+``(n_steps, 1)``. Every function checks its inputs up front and raises the errors of
+:mod:`controller.errors` naming the offending argument.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import signal
+
+from controller.errors import InputError, ShapeError, TimeGridError
+
+__all__ = [
+    "LOWPASS_CUTOFF_HZ",
+    "ONSET_THRESHOLD_FRACTION",
+    "PEAK_PROMINENCE_FRACTION",
+    "force_error_rms",
+    "force_error_peak",
+    "performance_index_ilc",
+    "performance_index_dmp",
+    "convergence_iteration",
+    "uniform_time_step",
+    "filtered_speed",
+    "movement_segment",
+    "movement_time",
+    "peak_speed",
+    "path_length_ratio",
+    "speed_peak_count",
+    "sparc",
+    "ldlj",
+    "movement_quality",
+    "iteration_metrics",
+    "session_metrics",
+]
+
+LOWPASS_CUTOFF_HZ = 10.0
+"""Cut-off of the zero-lag Butterworth low-pass applied to positions before differentiation [Hz]."""
+
+LOWPASS_ORDER = 2
+"""Order of the Butterworth filter; ``filtfilt`` runs it twice, so the magnitude response is order 4."""
+
+ONSET_THRESHOLD_FRACTION = 0.10
+"""Movement onset/offset: the speed crosses this fraction of its peak."""
+
+PEAK_PROMINENCE_FRACTION = 0.10
+"""A speed peak counts when its prominence is at least this fraction of the peak speed."""
+
+MIN_PEAK_SPEED_M_S = 1e-6
+"""Below this peak speed the handle is considered still and movement-quality measures are undefined [m/s]."""
+
+MIN_DISPLACEMENT_M = 1e-6
+"""Below this start→end distance the path-length ratio is undefined [m]."""
+
+TIME_STEP_JITTER = 0.01
+"""Largest relative deviation of a sample interval from the mean interval for a grid to count as uniform."""
+
+
+# ----------------------------------------------------------------------------------------------------------
+# input checks
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _as_time(t_s: ArrayLike, name: str = "t_s") -> NDArray[np.float64]:
+    """Return ``t_s`` as a float vector; raise :class:`TimeGridError` unless finite, 1-D and increasing."""
+    t = np.asarray(t_s, dtype=float)
+    if t.ndim != 1:
+        raise TimeGridError(name, f"must be 1-D, shape (n_steps,); got shape {t.shape}")
+    if t.size < 2:
+        raise TimeGridError(name, f"needs at least 2 samples; got {t.size}")
+    if not np.all(np.isfinite(t)):
+        raise TimeGridError(name, "contains NaN or infinite values")
+    if np.any(np.diff(t) <= 0.0):
+        raise TimeGridError(name, "must be strictly increasing")
+    return t
+
+
+def _as_samples(a: ArrayLike, name: str, n_steps: int | None = None) -> NDArray[np.float64]:
+    """Return a ``(n_steps, n_dims)`` float array; a 1-D input becomes one column."""
+    try:
+        arr = np.asarray(a, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(name, f"must be numeric: {exc}") from None
+    if arr.ndim == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2:
+        raise ShapeError(name, f"must have shape (n_steps,) or (n_steps, n_dims); got {arr.shape}")
+    if arr.shape[0] == 0 or arr.shape[1] == 0:
+        raise ShapeError(name, f"must not be empty; got shape {arr.shape}")
+    if n_steps is not None and arr.shape[0] != n_steps:
+        raise ShapeError(name, f"must have {n_steps} rows (one per time sample); got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(name, "contains NaN or infinite values")
+    return arr
+
+
+def _as_profile(v: ArrayLike, name: str, min_len: int = 2) -> NDArray[np.float64]:
+    """Return a finite 1-D signal of at least ``min_len`` samples."""
+    arr = np.asarray(v, dtype=float)
+    if arr.ndim != 1:
+        raise ShapeError(name, f"must be 1-D, shape (n_steps,); got shape {arr.shape}")
+    if arr.size < min_len:
+        raise ShapeError(name, f"needs at least {min_len} samples; got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(name, "contains NaN or infinite values")
+    return arr
+
+
+def _positive(value: float, name: str) -> float:
+    v = float(value)
+    if not np.isfinite(v) or v <= 0.0:
+        raise InputError(name, f"must be a finite positive number; got {value!r}")
+    return v
+
+
+def _force_error(f_h_n: ArrayLike, f_d_n: ArrayLike) -> NDArray[np.float64]:
+    f_h = _as_samples(f_h_n, "f_h_n")
+    f_d = _as_samples(f_d_n, "f_d_n")
+    if f_d.shape != f_h.shape:
+        raise ShapeError("f_d_n", f"must have the shape of f_h_n {f_h.shape}; got {f_d.shape}")
+    return f_h - f_d  # f_e = f_h - f_d  (ilc-prescribed-force Eq. (16))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# force delivery
+# ----------------------------------------------------------------------------------------------------------
+
+
+def force_error_rms(f_h_n: ArrayLike, f_d_n: ArrayLike) -> float:
+    """RMS over time of the force-error norm, ``sqrt(mean_k ‖f_h[k] − f_d[k]‖²)``.
+
+    Parameters
+    ----------
+    f_h_n : array_like, shape (n_steps, n_dims) or (n_steps,) [N]
+        Measured patient force on the handle.
+    f_d_n : array_like, same shape as ``f_h_n`` [N]
+        Prescribed interaction force.
+
+    Returns
+    -------
+    float [N]
+        Sample-wise RMS (every sample weighs the same; the grid is the 1 kHz control grid).
+    """
+    f_e = _force_error(f_h_n, f_d_n)
+    return float(np.sqrt(np.mean(np.sum(f_e**2, axis=1))))  # sqrt(mean ‖f_e‖²)
+
+
+def force_error_peak(f_h_n: ArrayLike, f_d_n: ArrayLike) -> float:
+    """Largest force-error norm over the iteration, ``max_k ‖f_h[k] − f_d[k]‖``.
+
+    Parameters
+    ----------
+    f_h_n : array_like, shape (n_steps, n_dims) or (n_steps,) [N]
+    f_d_n : array_like, same shape as ``f_h_n`` [N]
+
+    Returns
+    -------
+    float [N]
+    """
+    f_e = _force_error(f_h_n, f_d_n)
+    return float(np.max(np.linalg.norm(f_e, axis=1)))
+
+
+def performance_index_ilc(t_s: ArrayLike, f_e: ArrayLike, m: float = 5.0) -> float:
+    """Performance index ``H(η_j) = ∫₀ᵀ ‖m f_e,j(t)‖ dt`` (ilc-prescribed-force Eq. (21)).
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_steps,) [s]
+        Strictly increasing sample times.
+    f_e : array_like, shape (n_steps, n_dims) or (n_steps,) [N]
+        Force error ``f_h − f_d``.
+    m : float, default 5.0 [kg]
+        The scalar weight ``m`` of Eq. (21); the H-MAN's mass in the paper's set-up.
+
+    Returns
+    -------
+    float [kg·N·s]
+        The integral by the trapezoid rule on the samples.
+    """
+    t = _as_time(t_s)
+    fe = _as_samples(f_e, "f_e", n_steps=t.size)
+    weight = _positive(m, "m")
+    integrand = np.linalg.norm(weight * fe, axis=1)  # ‖m f_e(t)‖
+    return float(np.trapezoid(integrand, t))  # H = ∫ ‖m f_e‖ dt  (Eq. (21))
+
+
+def performance_index_dmp(t_s: ArrayLike, f_e: ArrayLike) -> float:
+    """Performance index ``g(ξ_j) = ∫₀^{T_j} ‖f_e(ξ_j)‖ dt`` (dmp-trajectory-learning Eq. (18)).
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_steps,) [s]
+        Strictly increasing sample times.
+    f_e : array_like, shape (n_steps, n_dims) or (n_steps,) [N]
+        Force error ``f_h − f_d``.
+
+    Returns
+    -------
+    float [N·s]
+        The integral by the trapezoid rule on the samples.
+    """
+    t = _as_time(t_s)
+    fe = _as_samples(f_e, "f_e", n_steps=t.size)
+    return float(np.trapezoid(np.linalg.norm(fe, axis=1), t))  # g = ∫ ‖f_e‖ dt  (Eq. (18))
+
+
+def convergence_iteration(values: ArrayLike, tol_rel: float = 0.05, tol_abs: float | None = None) -> int:
+    """First iteration from which a learning curve stays within a band around its final value.
+
+    Rule: with ``v_final = values[-1]`` and the band half-width ``b`` (``tol_abs`` if given, otherwise
+    ``tol_rel · |v_final|``), return the smallest 0-based index ``k`` such that
+    ``|values[i] − v_final| ≤ b`` for every ``i ≥ k``. The last value always satisfies the rule, so the
+    result is at most ``len(values) − 1``; that value means the curve only settled at the very end (it has
+    not been seen to stay converged). A final value of 0 with no ``tol_abs`` gives a zero-width band.
+
+    Parameters
+    ----------
+    values : array_like, shape (n_iterations,)
+        One value per iteration (a performance index [any unit], a force error [N], ...).
+    tol_rel : float, default 0.05
+        Band half-width as a fraction of ``|v_final|``; ignored when ``tol_abs`` is given.
+    tol_abs : float, optional
+        Band half-width in the unit of ``values``.
+
+    Returns
+    -------
+    int
+        0-based index into ``values``.
+    """
+    v = _as_profile(values, "values", min_len=1)
+    if tol_abs is not None:
+        band = float(tol_abs)
+        if not np.isfinite(band) or band < 0.0:
+            raise InputError("tol_abs", f"must be a finite non-negative number; got {tol_abs!r}")
+    else:
+        rel = float(tol_rel)
+        if not np.isfinite(rel) or rel < 0.0:
+            raise InputError("tol_rel", f"must be a finite non-negative number; got {tol_rel!r}")
+        band = rel * abs(v[-1])
+    outside = np.flatnonzero(np.abs(v - v[-1]) > band)  # iterations outside the band
+    return int(outside[-1] + 1) if outside.size else 0
+
+
+# ----------------------------------------------------------------------------------------------------------
+# movement quality
+# ----------------------------------------------------------------------------------------------------------
+
+
+def uniform_time_step(t_s: ArrayLike) -> float:
+    """Return the sample interval of a uniform time grid.
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_steps,) [s]
+
+    Returns
+    -------
+    float [s]
+        The mean interval. Raises :class:`TimeGridError` when an interval deviates from it by more than
+        ``TIME_STEP_JITTER`` (1 %): the filters and spectra below assume uniform sampling.
+    """
+    t = _as_time(t_s)
+    dt = np.diff(t)
+    mean_dt = float(np.mean(dt))
+    if np.max(np.abs(dt - mean_dt)) > TIME_STEP_JITTER * mean_dt:
+        raise TimeGridError("t_s", f"must be uniformly sampled (intervals within {TIME_STEP_JITTER:.0%})")
+    return mean_dt
+
+
+def _lowpass(x: NDArray[np.float64], fs: float, cutoff_hz: float) -> NDArray[np.float64]:
+    """Zero-lag Butterworth low-pass along axis 0; unfiltered when the cut-off is not below Nyquist."""
+    if cutoff_hz >= 0.5 * fs or x.shape[0] < 3:
+        return x.copy()  # nothing to remove (or too short to filter): keep the samples
+    b, a = signal.butter(LOWPASS_ORDER, cutoff_hz, btype="low", fs=fs)
+    padlen = min(3 * max(len(a), len(b)), x.shape[0] - 1)  # guard short signals
+    return signal.filtfilt(b, a, x, axis=0, padlen=padlen)
+
+
+def filtered_speed(
+    t_s: ArrayLike, x_m: ArrayLike, cutoff_hz: float = LOWPASS_CUTOFF_HZ
+) -> NDArray[np.float64]:
+    """Handle speed after a zero-lag low-pass of the positions.
+
+    The positions are filtered by a 2nd-order Butterworth run forward and backward
+    (``scipy.signal.filtfilt``: zero phase, 4th-order magnitude), differentiated by central differences
+    (``numpy.gradient``) and the speed is the Euclidean norm of the velocity. When ``cutoff_hz`` is not
+    below the Nyquist frequency the positions are used as they are; signals shorter than the filter's
+    default padding are padded with what they have.
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_steps,) [s]
+        Uniform sample times.
+    x_m : array_like, shape (n_steps, n_dims) or (n_steps,) [m]
+        Handle position.
+    cutoff_hz : float, default 10.0 [Hz]
+
+    Returns
+    -------
+    ndarray, shape (n_steps,) [m/s]
+    """
+    dt = uniform_time_step(t_s)
+    x = _as_samples(x_m, "x_m", n_steps=np.asarray(t_s).shape[0])
+    cutoff = _positive(cutoff_hz, "cutoff_hz")
+    x_f = _lowpass(x, 1.0 / dt, cutoff)
+    velocity = np.gradient(x_f, dt, axis=0)  # ẋ by central differences
+    return np.linalg.norm(velocity, axis=1)  # v = ‖ẋ‖
+
+
+def movement_segment(
+    speed: ArrayLike, threshold_fraction: float = ONSET_THRESHOLD_FRACTION
+) -> tuple[int, int]:
+    """Onset and offset sample indices: the first and last samples at or above a fraction of peak speed.
+
+    Taking the *last* crossing (not the first after the peak) keeps a movement made of several
+    sub-movements in one segment.
+
+    Parameters
+    ----------
+    speed : array_like, shape (n_steps,) [m/s]
+    threshold_fraction : float, default 0.10
+        Fraction of the peak speed that marks onset and offset.
+
+    Returns
+    -------
+    (int, int)
+        ``(i_onset, i_offset)``, inclusive; raises :class:`InputError` when the speed is zero throughout.
+    """
+    v = _as_profile(speed, "speed", min_len=1)
+    frac = _positive(threshold_fraction, "threshold_fraction")
+    v_peak = float(np.max(v))
+    if v_peak <= 0.0:
+        raise InputError("speed", "is zero throughout: no movement to segment")
+    above = np.flatnonzero(v >= frac * v_peak)
+    return int(above[0]), int(above[-1])
+
+
+def movement_time(t_s: ArrayLike, x_m: ArrayLike) -> float:
+    """Movement time: from onset to offset at 10 % of peak speed, after the 10 Hz low-pass.
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_steps,) [s]
+    x_m : array_like, shape (n_steps, n_dims) or (n_steps,) [m]
+
+    Returns
+    -------
+    float [s]
+    """
+    t = _as_time(t_s)
+    i_on, i_off = movement_segment(filtered_speed(t, x_m))
+    return float(t[i_off] - t[i_on])
+
+
+def peak_speed(t_s: ArrayLike, x_m: ArrayLike) -> float:
+    """Peak handle speed after the 10 Hz low-pass.
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_steps,) [s]
+    x_m : array_like, shape (n_steps, n_dims) or (n_steps,) [m]
+
+    Returns
+    -------
+    float [m/s]
+    """
+    return float(np.max(filtered_speed(t_s, x_m)))
+
+
+def path_length_ratio(x_m: ArrayLike) -> float:
+    """Path length over the straight-line distance from the first to the last sample (1 = straight).
+
+    Parameters
+    ----------
+    x_m : array_like, shape (n_steps, n_dims) or (n_steps,) [m]
+        Handle position (pass filtered positions to keep sensor noise out of the length).
+
+    Returns
+    -------
+    float [-]
+        ``Σ ‖x[k+1] − x[k]‖ / ‖x[-1] − x[0]‖``; raises :class:`InputError` when start and end are closer
+        than ``MIN_DISPLACEMENT_M``.
+    """
+    x = _as_samples(x_m, "x_m")
+    if x.shape[0] < 2:
+        raise ShapeError("x_m", f"needs at least 2 samples; got {x.shape[0]}")
+    path = float(np.sum(np.linalg.norm(np.diff(x, axis=0), axis=1)))  # Σ ‖Δx‖
+    chord = float(np.linalg.norm(x[-1] - x[0]))  # ‖x_end − x_start‖
+    if chord < MIN_DISPLACEMENT_M:
+        raise InputError("x_m", f"start and end are {chord:.3g} m apart: the path-length ratio is undefined")
+    return path / chord
+
+
+def speed_peak_count(speed: ArrayLike, prominence_fraction: float = PEAK_PROMINENCE_FRACTION) -> int:
+    """Number of peaks in a speed profile (a count of sub-movements; 1 for a smooth reach).
+
+    A peak counts when its prominence (``scipy.signal.find_peaks``) is at least ``prominence_fraction`` of
+    the peak speed: ripples from tremor or sensor noise left after the low-pass are smaller than that,
+    while a genuine sub-movement — a dip and a new acceleration — is not. The profile is padded with a
+    zero at each end, so a maximum on the first or last sample counts too.
+
+    Parameters
+    ----------
+    speed : array_like, shape (n_steps,) [m/s]
+    prominence_fraction : float, default 0.10
+
+    Returns
+    -------
+    int
+    """
+    v = _as_profile(speed, "speed", min_len=1)
+    frac = _positive(prominence_fraction, "prominence_fraction")
+    v_peak = float(np.max(v))
+    if v_peak <= 0.0:
+        return 0
+    padded = np.concatenate(([0.0], v, [0.0]))
+    peaks, _ = signal.find_peaks(padded, prominence=frac * v_peak)
+    return int(peaks.size)
+
+
+def sparc(speed: ArrayLike, fs: float, padlevel: int = 4, fc: float = 10.0, amp_th: float = 0.05) -> float:
+    """Spectral arc length of a speed profile (Balasubramanian, Melendez-Calderon, Roby-Brami & Burdet,
+    "On the analysis of movement smoothness", J. NeuroEng. Rehabil. 12:112, 2015).
+
+    The magnitude spectrum ``|V(f)|`` of the zero-padded speed (FFT length ``2^(ceil(log2 n) + padlevel)``)
+    is normalised by its maximum; the band is cut at ``min(fc, last frequency where |V̂| ≥ amp_th)`` and
+    begins at the first such frequency; the measure is minus the arc length of ``(f / (f_c − f_0), |V̂|)``
+    over that band. Closer to 0 is smoother. Follows the authors' reference implementation.
+
+    Parameters
+    ----------
+    speed : array_like, shape (n_steps,) [m/s]
+    fs : float [Hz]
+        Sampling rate.
+    padlevel : int, default 4
+        Zero-padding level.
+    fc : float, default 10.0 [Hz]
+        Upper cut-off of the band.
+    amp_th : float, default 0.05
+        Amplitude threshold on the normalised spectrum.
+
+    Returns
+    -------
+    float [-]
+    """
+    v = _as_profile(speed, "speed", min_len=2)
+    rate = _positive(fs, "fs")
+    cutoff = _positive(fc, "fc")
+    threshold = _positive(amp_th, "amp_th")
+    if int(padlevel) != padlevel or padlevel < 0:
+        raise InputError("padlevel", f"must be a non-negative integer; got {padlevel!r}")
+    n_fft = int(2 ** (np.ceil(np.log2(v.size)) + int(padlevel)))
+    freq = np.arange(n_fft) * (rate / n_fft)
+    magnitude = np.abs(np.fft.fft(v, n_fft))
+    if magnitude.max() <= 0.0:
+        raise InputError("speed", "is zero throughout: the spectrum is empty")
+    magnitude = magnitude / magnitude.max()  # |V̂(f)| = |V(f)| / max |V|
+    in_band = freq <= cutoff
+    f_sel, m_sel = freq[in_band], magnitude[in_band]
+    above = np.flatnonzero(m_sel >= threshold)  # adaptive band: where |V̂| ≥ amp_th
+    f_sel, m_sel = f_sel[above[0] : above[-1] + 1], m_sel[above[0] : above[-1] + 1]
+    if f_sel.size < 2:
+        return 0.0  # a single spectral line: no arc (a constant speed is perfectly smooth)
+    df = np.diff(f_sel) / (f_sel[-1] - f_sel[0])
+    return float(-np.sum(np.sqrt(df**2 + np.diff(m_sel) ** 2)))  # −∫ sqrt((1/f_c)² + (d|V̂|/df)²) df
+
+
+def ldlj(speed: ArrayLike, fs: float) -> float:
+    """Log dimensionless jerk of a speed profile (Hogan & Sternad, "Sensitivity of smoothness measures to
+    movement duration, amplitude, and arrests", J. Motor Behavior 41(6), 2009), speed form with ``T³``:
+
+    ``LDLJ = −ln( (T³ / v_peak²) ∫ (d²v/dt²)² dt )``
+
+    with ``T = n·Δt``, ``d²v/dt²`` by second differences ``Δ²v / Δt²`` and the integral as
+    ``Σ (Δ²v/Δt²)² Δt`` — the convention of Balasubramanian et al.'s reference implementation, which this
+    reproduces. Closer to 0 is smoother.
+
+    Parameters
+    ----------
+    speed : array_like, shape (n_steps,) [m/s]
+        At least 3 samples.
+    fs : float [Hz]
+        Sampling rate.
+
+    Returns
+    -------
+    float [-]
+    """
+    v = _as_profile(speed, "speed", min_len=3)
+    rate = _positive(fs, "fs")
+    dt = 1.0 / rate
+    v_peak = float(np.max(np.abs(v)))
+    if v_peak <= 0.0:
+        raise InputError("speed", "is zero throughout: the dimensionless jerk is undefined")
+    duration = v.size * dt  # T = n Δt
+    jerk = np.diff(v, 2) / dt**2  # d²v/dt² ≈ Δ²v / Δt²
+    dimensionless_jerk = duration**3 / v_peak**2 * np.sum(jerk**2) * dt  # (T³ / v_peak²) ∫ (d²v/dt²)² dt
+    if dimensionless_jerk <= 0.0:
+        return float("inf")  # a speed profile without any curvature: infinitely smooth by this measure
+    return float(-np.log(dimensionless_jerk))  # LDLJ = −ln(...)
+
+
+def movement_quality(t_s: ArrayLike, x_m: ArrayLike) -> dict[str, float | int | None]:
+    """All movement-quality measures of one movement, from the handle trajectory.
+
+    The positions are low-passed at 10 Hz (zero lag); the speed is segmented at 10 % of its peak; SPARC
+    and LDLJ are computed on the speed within the segment; the path-length ratio on the whole filtered
+    trajectory (start → end of the recording). When the handle does not move (peak speed below
+    ``MIN_PEAK_SPEED_M_S``) the measures that need a movement are ``None``; so is the path-length ratio
+    when start and end coincide.
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_steps,) [s]
+        Uniform sample times.
+    x_m : array_like, shape (n_steps, n_dims) or (n_steps,) [m]
+
+    Returns
+    -------
+    dict
+        ``movement_time_s`` [s], ``peak_speed_m_s`` [m/s], ``path_length_ratio`` [-],
+        ``n_speed_peaks`` [-], ``sparc`` [-], ``ldlj`` [-].
+    """
+    t = _as_time(t_s)
+    dt = uniform_time_step(t)
+    x = _as_samples(x_m, "x_m", n_steps=t.size)
+    x_f = _lowpass(x, 1.0 / dt, LOWPASS_CUTOFF_HZ)
+    speed = np.linalg.norm(np.gradient(x_f, dt, axis=0), axis=1)
+    v_peak = float(np.max(speed))
+    chord = float(np.linalg.norm(x_f[-1] - x_f[0]))
+    result: dict[str, float | int | None] = {
+        "movement_time_s": None,
+        "peak_speed_m_s": v_peak,
+        "path_length_ratio": path_length_ratio(x_f) if chord >= MIN_DISPLACEMENT_M else None,
+        "n_speed_peaks": 0,
+        "sparc": None,
+        "ldlj": None,
+    }
+    if v_peak < MIN_PEAK_SPEED_M_S:
+        return result
+    i_on, i_off = movement_segment(speed)
+    segment = speed[i_on : i_off + 1]
+    result["movement_time_s"] = float(t[i_off] - t[i_on])
+    result["n_speed_peaks"] = speed_peak_count(segment)
+    result["sparc"] = sparc(segment, 1.0 / dt) if segment.size >= 2 else None
+    if segment.size >= 3:
+        value = ldlj(segment, 1.0 / dt)
+        result["ldlj"] = value if np.isfinite(value) else None
+    return result
+
+
+# ----------------------------------------------------------------------------------------------------------
+# per iteration, per session
+# ----------------------------------------------------------------------------------------------------------
+
+
+def iteration_metrics(
+    t_s: ArrayLike,
+    x_m: ArrayLike,
+    f_h_n: ArrayLike,
+    f_d_n: ArrayLike,
+    *,
+    f_true_n: ArrayLike | None = None,
+    mass_kg: float = 5.0,
+) -> dict[str, float | int | None]:
+    """Every metric of one iteration, as JSON-serialisable numbers (``None`` where undefined).
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_steps,) [s]
+        Uniform, strictly increasing sample times.
+    x_m : array_like, shape (n_steps, n_dims) or (n_steps,) [m]
+        Handle position.
+    f_h_n : array_like, shape like ``x_m`` [N]
+        Measured patient force (force sensor, with its noise).
+    f_d_n : array_like, shape like ``x_m`` [N]
+        Prescribed force.
+    f_true_n : array_like, shape like ``x_m``, optional [N]
+        The patient's force without sensor noise (known in simulation only); gives
+        ``true_force_error_rms_n``.
+    mass_kg : float, default 5.0 [kg]
+        The weight ``m`` of the ilc performance index (Eq. (21)).
+
+    Returns
+    -------
+    dict
+        ``duration_s``, ``force_error_rms_n``, ``force_error_peak_n``, ``true_force_error_rms_n``,
+        ``performance_index_ilc`` (ilc-prescribed-force Eq. (21)), ``performance_index_dmp``
+        (dmp-trajectory-learning Eq. (18)), and the keys of :func:`movement_quality`.
+    """
+    t = _as_time(t_s)
+    x = _as_samples(x_m, "x_m", n_steps=t.size)
+    f_h = _as_samples(f_h_n, "f_h_n", n_steps=t.size)
+    f_d = _as_samples(f_d_n, "f_d_n", n_steps=t.size)
+    if f_h.shape != x.shape:
+        raise ShapeError("f_h_n", f"must have the shape of x_m {x.shape}; got {f_h.shape}")
+    if f_d.shape != x.shape:
+        raise ShapeError("f_d_n", f"must have the shape of x_m {x.shape}; got {f_d.shape}")
+    f_e = f_h - f_d  # f_e = f_h − f_d
+    true_rms: float | None = None
+    if f_true_n is not None:
+        f_true = _as_samples(f_true_n, "f_true_n", n_steps=t.size)
+        if f_true.shape != x.shape:
+            raise ShapeError("f_true_n", f"must have the shape of x_m {x.shape}; got {f_true.shape}")
+        true_rms = force_error_rms(f_true, f_d)
+    metrics: dict[str, float | int | None] = {
+        "duration_s": float(t[-1] - t[0]),
+        "force_error_rms_n": force_error_rms(f_h, f_d),
+        "force_error_peak_n": force_error_peak(f_h, f_d),
+        "true_force_error_rms_n": true_rms,
+        "performance_index_ilc": performance_index_ilc(t, f_e, m=mass_kg),
+        "performance_index_dmp": performance_index_dmp(t, f_e),
+    }
+    metrics.update(movement_quality(t, x))
+    return metrics
+
+
+_ETA_KEYS = ("duration_s", "eta")
+_MU_KEYS = ("gain_m_per_n", "mu")
+
+
+def _number(value: Any, field: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(field, f"must be a number; got {value!r}") from None
+    if not np.isfinite(v):
+        raise InputError(field, f"must be finite; got {value!r}")
+    return v
+
+
+def _parameter(value: Any, field: str) -> float | list[float]:
+    """A learned parameter: a number, or a list of numbers (one per axis)."""
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_number(v, f"{field}[{i}]") for i, v in enumerate(np.ravel(value))]
+    return _number(value, field)
+
+
+def _stiffness_from_gain(mu: float | list[float]) -> float | list[float] | None:
+    """``k̂_h = −1 / μ̂_h`` per axis (from x_d = μ_h f_d + x̂_h and x_d = −k_h⁻¹ f_d + x_h, Eqs. (17), (34))."""
+    values = mu if isinstance(mu, list) else [mu]
+    if any(v == 0.0 for v in values):
+        return None
+    k = [-1.0 / v for v in values]  # k̂_h = −1 / μ̂_h
+    return k if isinstance(mu, list) else k[0]
+
+
+def _last_parameter(
+    iterations: Sequence[Mapping[str, Any]], keys: tuple[str, ...]
+) -> float | list[float] | None:
+    for position in range(len(iterations) - 1, -1, -1):
+        params = iterations[position].get("parameters") or {}
+        for key in keys:
+            if key in params and params[key] is not None:
+                return _parameter(params[key], f"iterations[{position}].parameters.{key}")
+    return None
+
+
+def _iteration_value(it: Mapping[str, Any], position: int, key: str, metric_key: str) -> float:
+    """A summary value of an iteration: the top-level field, else the one in its ``metrics``."""
+    value = it.get(key)
+    if value is None:
+        value = (it.get("metrics") or {}).get(metric_key)
+    if value is None:
+        raise InputError(f"iterations[{position}].{key}", "is missing (neither the field nor metrics has it)")
+    return _number(value, f"iterations[{position}].{key}")
+
+
+def session_metrics(iterations: Sequence[Mapping[str, Any]], tol_rel: float = 0.05) -> dict[str, Any]:
+    """Session summary: when learning converged, the final values and the learned parameters.
+
+    Parameters
+    ----------
+    iterations : sequence of dict
+        In order. Each has ``performance_index`` and ``force_error_rms_n`` (or the same in its ``metrics``
+        as ``performance_index_ilc`` / ``force_error_rms_n``), and optionally ``index`` (1-based; the
+        position + 1 by default), ``phase``, ``true_force_error_rms_n``, ``metrics`` and ``parameters``.
+        The learned duration ``η̂_h`` is read from ``parameters["duration_s"]`` or ``["eta"]`` [s], the
+        gain ``μ̂_h`` from ``["gain_m_per_n"]`` or ``["mu"]`` [m/N], each from the last iteration that
+        carries it; a value is a number or a list (one per axis).
+    tol_rel : float, default 0.05
+        Relative band of :func:`convergence_iteration`.
+
+    Returns
+    -------
+    dict
+        ``n_iterations``; ``converged_iteration_performance_index`` and
+        ``converged_iteration_force_error`` — the ``index`` of the first iteration from which the value
+        stays within ``tol_rel`` of the session's final value (:func:`convergence_iteration`);
+        ``final_performance_index``, ``final_force_error_rms_n``, ``final_true_force_error_rms_n``,
+        ``final_metrics``; ``eta_hat_s``, ``mu_hat_m_per_n``, ``k_hat_n_per_m`` (``k̂_h = −1/μ̂_h``
+        [N/m]; ``None`` when not learned); and ``phases``: the same convergence figures per phase.
+    """
+    if not isinstance(iterations, Sequence) or isinstance(iterations, (str, bytes)):
+        raise InputError("iterations", f"must be a list of iteration dicts; got {type(iterations).__name__}")
+    if len(iterations) == 0:
+        raise InputError("iterations", "is empty: a session needs at least one iteration")
+    for position, it in enumerate(iterations):
+        if not isinstance(it, Mapping):
+            raise InputError(f"iterations[{position}]", f"must be a dict; got {type(it).__name__}")
+    indices = [int(it.get("index", position + 1)) for position, it in enumerate(iterations)]
+    index_pi = np.array(
+        [
+            _iteration_value(it, p, "performance_index", "performance_index_ilc")
+            for p, it in enumerate(iterations)
+        ]
+    )
+    force_rms = np.array(
+        [_iteration_value(it, p, "force_error_rms_n", "force_error_rms_n") for p, it in enumerate(iterations)]
+    )
+    phases_in_order: list[str] = []
+    for it in iterations:
+        phase = str(it.get("phase", ""))
+        if phase not in phases_in_order:
+            phases_in_order.append(phase)
+    phases = []
+    for phase in phases_in_order:
+        members = [p for p, it in enumerate(iterations) if str(it.get("phase", "")) == phase]
+        phases.append(
+            {
+                "phase": phase,
+                "n_iterations": len(members),
+                "first_iteration": indices[members[0]],
+                "last_iteration": indices[members[-1]],
+                "converged_iteration_performance_index": indices[
+                    members[convergence_iteration(index_pi[members], tol_rel)]
+                ],
+                "converged_iteration_force_error": indices[
+                    members[convergence_iteration(force_rms[members], tol_rel)]
+                ],
+                "final_performance_index": float(index_pi[members[-1]]),
+                "final_force_error_rms_n": float(force_rms[members[-1]]),
+            }
+        )
+    last = iterations[-1]
+    true_final = last.get("true_force_error_rms_n")
+    if true_final is None:
+        true_final = (last.get("metrics") or {}).get("true_force_error_rms_n")
+    mu_hat = _last_parameter(iterations, _MU_KEYS)
+    return {
+        "n_iterations": len(iterations),
+        "tol_rel": float(tol_rel),
+        "converged_iteration_performance_index": indices[convergence_iteration(index_pi, tol_rel)],
+        "converged_iteration_force_error": indices[convergence_iteration(force_rms, tol_rel)],
+        "final_performance_index": float(index_pi[-1]),
+        "final_force_error_rms_n": float(force_rms[-1]),
+        "final_true_force_error_rms_n": None
+        if true_final is None
+        else _number(true_final, "true_force_error_rms_n"),
+        "final_metrics": dict(last.get("metrics") or {}),
+        "eta_hat_s": _last_parameter(iterations, _ETA_KEYS),
+        "mu_hat_m_per_n": mu_hat,
+        "k_hat_n_per_m": None if mu_hat is None else _stiffness_from_gain(mu_hat),
+        "phases": phases,
+    }
