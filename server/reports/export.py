@@ -1,0 +1,162 @@
+"""Session exports for offline analysis: CSV (one row per iteration) and JSON (everything, full-rate traces).
+
+Pure functions of the session dict described in :mod:`server.reports.render`; no database access.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from controller.metrics import session_metrics
+
+__all__ = ["EXPORT_FORMAT", "session_to_csv", "session_to_json", "to_jsonable"]
+
+EXPORT_FORMAT = "phri-session-export/1"
+"""Written into every JSON export, so a reader can tell which layout it holds."""
+
+_SESSION_COLUMNS = ("session_id", "patient_code", "method", "prescription_mode", "prescription_name")
+_ITERATION_COLUMNS = (
+    "index",
+    "phase",
+    "duration_s",
+    "performance_index",
+    "force_error_rms_n",
+    "true_force_error_rms_n",
+)
+_AXIS_SUFFIXES = ("x", "y", "z")
+
+
+def to_jsonable(value: Any) -> Any:
+    """A deep copy with numpy arrays and scalars as Python lists and numbers, and NaN/inf as ``None``.
+
+    The result passes ``json.dumps(..., allow_nan=False)``.
+    """
+    if isinstance(value, Mapping):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return to_jsonable(value.tolist())
+    if isinstance(value, (list, tuple)):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    return value
+
+
+def _cell(value: Any) -> str:
+    """A CSV cell: full-precision numbers (``repr``), empty when missing."""
+    if value is None:
+        return ""
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return repr(v) if math.isfinite(v) else ""
+    return str(value)
+
+
+def _flatten(prefix: str, value: Any) -> dict[str, Any]:
+    """A parameter as one column, or one column per axis (``_x``, ``_y``, ...) when it is a list."""
+    if isinstance(value, (list, tuple, np.ndarray)):
+        items = list(np.ravel(np.asarray(value, dtype=object)))
+        names = _AXIS_SUFFIXES if len(items) <= len(_AXIS_SUFFIXES) else [str(i) for i in range(len(items))]
+        return {f"{prefix}_{name}": item for name, item in zip(names, items, strict=False)}
+    return {prefix: value}
+
+
+def _iteration_row(session: Mapping[str, Any], position: int, it: Mapping[str, Any]) -> dict[str, Any]:
+    prescription = session.get("prescription") or {}
+    row: dict[str, Any] = {
+        "session_id": session.get("id"),
+        "patient_code": (session.get("patient") or {}).get("code"),
+        "method": session.get("method"),
+        "prescription_mode": prescription.get("mode"),
+        "prescription_name": prescription.get("name"),
+    }
+    row.update({key: it.get(key) for key in _ITERATION_COLUMNS})
+    if row["index"] is None:
+        row["index"] = position + 1
+    for name, value in (it.get("parameters") or {}).items():
+        row.update(_flatten(f"param_{name}", value))
+    for name, value in (it.get("metrics") or {}).items():
+        row[f"metric_{name}"] = value
+    return row
+
+
+def session_to_csv(session: Mapping[str, Any]) -> str:
+    """The session as CSV text: a header and one row per iteration.
+
+    Columns: ``session_id, patient_code, method, prescription_mode, prescription_name`` (repeated on every
+    row so rows of several sessions can be concatenated), the iteration's summary fields
+    (``index, phase, duration_s [s], performance_index, force_error_rms_n [N], true_force_error_rms_n [N]``),
+    then ``param_<name>`` for each learned parameter (a list becomes ``param_<name>_x``, ``_y``, ...) and
+    ``metric_<name>`` for each metric of :func:`controller.metrics.iteration_metrics`. Columns are the union
+    over iterations, in order of first appearance; a missing value is an empty cell. Numbers are written at
+    full precision.
+
+    Parameters
+    ----------
+    session : dict
+
+    Returns
+    -------
+    str
+        RFC 4180 CSV (``\\r\\n`` line ends), readable by :mod:`csv`.
+    """
+    iterations: Sequence[Mapping[str, Any]] = list(session.get("iterations") or [])
+    rows = [_iteration_row(session, p, it) for p, it in enumerate(iterations)]
+    columns = list(_SESSION_COLUMNS) + list(_ITERATION_COLUMNS)
+    for row in rows:
+        columns += [key for key in row if key not in columns]
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=columns, restval="")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({key: _cell(value) for key, value in row.items()})
+    return buffer.getvalue()
+
+
+def session_to_json(session: Mapping[str, Any]) -> dict[str, Any]:
+    """The whole session as a JSON-ready dict, traces at full rate, plus the session summary.
+
+    The result is the session dict itself (every field, every iteration with its ``traces``), with
+    ``"format": EXPORT_FORMAT`` and ``"summary"`` — :func:`controller.metrics.session_metrics` of the
+    iterations, or ``None`` when there are none or they lack a performance index. Arrays become lists;
+    NaN and infinities become ``null``.
+
+    Parameters
+    ----------
+    session : dict
+
+    Returns
+    -------
+    dict
+        Passes ``json.dumps(..., allow_nan=False)``.
+    """
+    document = to_jsonable(session)
+    iterations = list(session.get("iterations") or [])
+    complete = all(
+        (
+            it.get("performance_index") is not None
+            or (it.get("metrics") or {}).get("performance_index_ilc") is not None
+        )
+        and (
+            it.get("force_error_rms_n") is not None
+            or (it.get("metrics") or {}).get("force_error_rms_n") is not None
+        )
+        for it in iterations
+    )
+    summary = session_metrics(iterations) if iterations and complete else None
+    return {"format": EXPORT_FORMAT, **document, "summary": to_jsonable(summary)}
