@@ -724,9 +724,9 @@ def _trend_figure(
                         capsize=1.5,
                         zorder=2,
                     )
-        for n in range(1, len(keys)):
-            if keys[n] != keys[n - 1]:
-                ax.axvline(n + 0.5, color="#999999", linestyle="--", linewidth=0.8)
+        for change in range(1, len(keys)):
+            if keys[change] != keys[change - 1]:  # sessions `change` and `change + 1` differ (1-based)
+                ax.axvline(change + 0.5, color="#999999", linestyle="--", linewidth=0.8)
         ax.set_title(title)
         _style(ax)
     ticks = number if len(number) <= 12 else number[:: int(np.ceil(len(number) / 12))]
