@@ -1,0 +1,126 @@
+"""The FastAPI app factory: ``server.app:create_app(settings=None)``.
+
+Resources are made in the lifespan, not at import (STYLE.md 11): the database (migrated to head
+when ``PHRI_MIGRATE_ON_START``), the token key, the password hasher and the session runner, all on
+``app.state``. Sessions a previous process left ``queued`` or ``running`` become ``interrupted``.
+
+Domains plug in by convention: every ``server.<domain>.router`` module's ``router`` is mounted
+under ``/api/v1``. Two later domains are optional until they exist: ``server.reports`` and
+``server.live``; each may also provide ``web_router`` (mounted at the root, e.g. the dashboard
+at ``/``) and ``lifespan(app)`` in ``server.<domain>.lifespan`` (an async context manager entered
+after the session runner starts, e.g. the viser server and the live state bus, which subscribes
+with ``app.state.runner.subscribe``).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import logging
+from collections.abc import AsyncIterator
+from contextlib import AsyncExitStack, asynccontextmanager
+from types import ModuleType
+
+from fastapi import APIRouter, FastAPI
+from fastapi.responses import RedirectResponse
+from starlette.concurrency import run_in_threadpool
+
+from server.config import Settings
+
+log = logging.getLogger("phri.server")
+
+API_PREFIX = "/api/v1"
+CORE_DOMAINS = ("auth", "patients", "prescriptions", "demonstrations", "sessions", "trajectories")
+OPTIONAL_DOMAINS = ("reports", "live")
+
+
+def _optional(module: str) -> ModuleType | None:
+    """``server.<domain>.<module>`` if that domain has been written yet (import errors propagate)."""
+    try:
+        spec = importlib.util.find_spec(module)
+    except ModuleNotFoundError:  # the domain package itself does not exist
+        return None
+    return importlib.import_module(module) if spec is not None else None
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+    from server import migrate
+    from server.auth.passwords import make_hasher
+    from server.db import Database
+    from server.sessions.runner import SessionRunner
+    from server.sessions.service import recover_interrupted
+
+    settings: Settings = app.state.settings
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    url = settings.resolved_database_url()
+    if settings.migrate_on_start:
+        await run_in_threadpool(migrate.upgrade, url)
+    db = Database.from_url(url)
+    app.state.db = db
+    app.state.secret_key = settings.resolved_secret_key()
+    app.state.hasher = make_hasher(settings)
+    interrupted = await run_in_threadpool(recover_interrupted, db)
+    if interrupted:
+        log.warning("sessions interrupted by the last shutdown: %s (POST /sessions/{id}/resume)", interrupted)
+    runner = SessionRunner(
+        db,
+        workers=settings.runner_workers,
+        realtime_rest_s=settings.realtime_rest_s,
+        shutdown_timeout_s=settings.shutdown_timeout_s,
+    )
+    runner.start()
+    app.state.runner = runner
+    try:
+        async with AsyncExitStack() as stack:
+            for domain in OPTIONAL_DOMAINS:
+                mod = _optional(f"server.{domain}.lifespan")
+                if mod is not None and hasattr(mod, "lifespan"):
+                    await stack.enter_async_context(mod.lifespan(app))
+            yield
+    finally:
+        await run_in_threadpool(runner.shutdown)
+        db.dispose()
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the app; ``settings`` default to the ``PHRI_*`` environment."""
+    from server.errors import install_error_handlers
+    from server.health import package_version
+    from server.health import router as health_router
+
+    app = FastAPI(
+        title="pHRI Clinic",
+        version=package_version(),
+        summary="Per-patient learning of reference trajectories for a prescribed interaction force "
+        "on a simulated H-MAN.",
+        description="Log in with `POST /api/v1/auth/login`, then send `Authorization: Bearer <access_token>`. "
+        "Every error is `{error, detail}`; validation errors add `field` and `errors`. SI units throughout.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings or Settings()
+    install_error_handlers(app)
+
+    api = APIRouter(prefix=API_PREFIX)
+    api.include_router(health_router)
+    for domain in CORE_DOMAINS:
+        api.include_router(importlib.import_module(f"server.{domain}.router").router)
+    web_routers = []
+    for domain in OPTIONAL_DOMAINS:
+        mod = _optional(f"server.{domain}.router")
+        if mod is not None:
+            if hasattr(mod, "router"):
+                api.include_router(mod.router)
+            if hasattr(mod, "web_router"):
+                web_routers.append(mod.web_router)
+    app.include_router(api)
+    for r in web_routers:
+        app.include_router(r)
+
+    if not any(getattr(route, "path", None) == "/" for r in web_routers for route in r.routes):
+
+        @app.get("/", include_in_schema=False)
+        def root() -> RedirectResponse:
+            return RedirectResponse("/docs")
+
+    return app

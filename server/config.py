@@ -1,0 +1,88 @@
+"""Settings of the clinic server, read from ``PHRI_*`` environment variables (pydantic-settings).
+
+=========================  ==========================================================  =====================
+variable                   meaning                                                     default
+=========================  ==========================================================  =====================
+``PHRI_DATABASE_URL``      SQLAlchemy URL; ``postgresql+psycopg://user@host/db`` for   SQLite file
+                           a clinic                                                    ``DATA_DIR/phri.db``
+``PHRI_DATA_DIR``          where the SQLite file and the generated secret key live     ``./data``
+``PHRI_HOST``              address ``phri serve`` binds                                ``127.0.0.1``
+``PHRI_PORT``              port ``phri serve`` binds                                   ``8000``
+``PHRI_VISER_PORT``        port of the viser 3D view (started by the live domain)      ``8080``
+``PHRI_SECRET_KEY``        signs bearer tokens; generated once into                    generated
+                           ``DATA_DIR/secret_key`` when unset
+``PHRI_TOKEN_TTL_MINUTES`` lifetime of a login token                                   ``480``
+``PHRI_MIGRATE_ON_START``  apply Alembic migrations when the app starts                ``true``
+``PHRI_RUNNER_WORKERS``    sessions simulated at the same time                         ``1``
+=========================  ==========================================================  =====================
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from pathlib import Path
+
+from pydantic import Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+SECRET_KEY_FILE = "secret_key"
+
+
+class Settings(BaseSettings):
+    """Everything the server reads from its environment. Tests build one directly."""
+
+    model_config = SettingsConfigDict(env_prefix="PHRI_", extra="ignore", frozen=True)
+
+    database_url: str | None = Field(
+        default=None, description="SQLAlchemy database URL; unset means a SQLite file in data_dir."
+    )
+    data_dir: Path = Field(default=Path("./data"), description="Directory for the SQLite file and secrets.")
+    host: str = Field(default="127.0.0.1", description="Address `phri serve` binds.")
+    port: int = Field(default=8000, ge=0, le=65535, description="Port `phri serve` binds.")
+    viser_port: int = Field(default=8080, ge=0, le=65535, description="Port of the viser 3D view.")
+    secret_key: SecretStr | None = Field(
+        default=None, description="Key that signs bearer tokens; generated into data_dir when unset."
+    )
+    token_ttl_minutes: int = Field(default=480, ge=1, le=7 * 24 * 60, description="Login token lifetime.")
+    migrate_on_start: bool = Field(default=True, description="Apply migrations to head at start-up.")
+    runner_workers: int = Field(default=1, ge=1, le=16, description="Sessions simulated concurrently.")
+    realtime_rest_s: float = Field(
+        default=0.0, ge=0.0, le=60.0, description="Pause between iterations of a realtime session [s]."
+    )
+    shutdown_timeout_s: float = Field(
+        default=5.0, ge=0.0, description="How long shutdown waits for a running iteration [s]."
+    )
+    # Argon2id cost; the defaults are argon2-cffi's RFC 9106 "low memory" profile.
+    argon2_time_cost: int = Field(default=3, ge=1)
+    argon2_memory_kib: int = Field(default=65536, ge=8)
+    argon2_parallelism: int = Field(default=4, ge=1)
+
+    def resolved_database_url(self) -> str:
+        """The database URL, defaulting to ``sqlite:///DATA_DIR/phri.db``."""
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'phri.db').resolve()}"
+
+    def resolved_secret_key(self) -> bytes:
+        """The token-signing key: ``PHRI_SECRET_KEY``, else one generated once and kept in the data dir."""
+        if self.secret_key is not None and self.secret_key.get_secret_value():
+            return self.secret_key.get_secret_value().encode()
+        return load_or_create_secret(self.data_dir / SECRET_KEY_FILE)
+
+
+def load_or_create_secret(path: Path) -> bytes:
+    """Read the key at ``path``, or create it (mode 0600, atomically) if it does not exist yet."""
+    try:
+        return path.read_bytes().strip()
+    except FileNotFoundError:
+        pass
+    path.parent.mkdir(parents=True, exist_ok=True)
+    key = secrets.token_urlsafe(48).encode()
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:  # another process won the race: use its key
+        return path.read_bytes().strip()
+    with os.fdopen(fd, "wb") as f:
+        f.write(key + b"\n")
+    return key

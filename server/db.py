@@ -1,0 +1,188 @@
+"""Database plumbing shared by every domain: the declarative base, column types, engine and sessions.
+
+* One :class:`Base` whose ``MetaData`` carries a naming convention, so every constraint has a
+  stable name and Alembic's batch mode can rebuild SQLite tables (DESIGN.md §6, STYLE.md 12).
+* SQLite: ``journal_mode=WAL``, ``foreign_keys=ON`` and a busy timeout on every connection;
+  SQLAlchemy, not the ``sqlite3`` driver, emits ``BEGIN`` (the SQLAlchemy documentation's recipe
+  for correct SAVEPOINT and transactional DDL), and transactions that will write begin with
+  ``BEGIN IMMEDIATE`` so two writers queue on the busy timeout instead of failing with
+  "database is locked" when one upgrades a read lock.
+* Arrays are stored as ``np.save`` bytes (:class:`NDArray`, :class:`ArrayBundle`): compact and
+  read back bit-exact.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+from sqlalchemy import DateTime, Engine, LargeBinary, MetaData, create_engine, event, text
+from sqlalchemy.engine import Dialect, make_url
+from sqlalchemy.orm import DeclarativeBase, Session, sessionmaker
+from sqlalchemy.types import TypeDecorator
+
+NAMING_CONVENTION = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+SQLITE_BUSY_TIMEOUT_MS = 10_000
+
+
+class Base(DeclarativeBase):
+    """Declarative base of every model; ``Base.metadata`` is Alembic's target."""
+
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+class UTCDateTime(TypeDecorator[datetime]):
+    """A timezone-aware UTC timestamp on every backend (SQLite drops the offset; this restores it)."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            raise ValueError("naive datetime: store timezone-aware UTC timestamps")
+        return value.astimezone(UTC)
+
+    def process_result_value(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        if value is None:
+            return None
+        return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
+
+
+def array_to_bytes(a: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(a), allow_pickle=False)
+    return buf.getvalue()
+
+
+def array_from_bytes(b: bytes) -> np.ndarray:
+    return np.load(io.BytesIO(b), allow_pickle=False)
+
+
+class NDArray(TypeDecorator[np.ndarray]):
+    """One numpy array as ``np.save`` bytes: dtype, shape and every bit kept."""
+
+    impl = LargeBinary
+    cache_ok = True
+
+    def process_bind_param(self, value: np.ndarray | None, dialect: Dialect) -> bytes | None:
+        return None if value is None else array_to_bytes(np.asarray(value))
+
+    def process_result_value(self, value: bytes | None, dialect: Dialect) -> np.ndarray | None:
+        return None if value is None else array_from_bytes(bytes(value))
+
+
+class ArrayBundle(TypeDecorator[dict[str, np.ndarray]]):
+    """Named numpy arrays as one uncompressed ``.npz`` (``np.savez``): bit-exact, no pickle."""
+
+    impl = LargeBinary
+    cache_ok = True
+
+    def process_bind_param(self, value: Mapping[str, np.ndarray] | None, dialect: Dialect) -> bytes | None:
+        if value is None:
+            return None
+        buf = io.BytesIO()
+        np.savez(buf, **{k: np.asarray(v) for k, v in value.items()})
+        return buf.getvalue()
+
+    def process_result_value(self, value: bytes | None, dialect: Dialect) -> dict[str, np.ndarray] | None:
+        if value is None:
+            return None
+        with np.load(io.BytesIO(bytes(value)), allow_pickle=False) as npz:
+            return {k: npz[k] for k in npz.files}
+
+
+def is_sqlite(url: str) -> bool:
+    return make_url(url).get_backend_name() == "sqlite"
+
+
+def make_engine(url: str, *, sqlite_foreign_keys: bool = True, **kwargs: Any) -> Engine:
+    """Create the engine for ``url``.
+
+    ``sqlite_foreign_keys=False`` is for migrations only: a batch rebuild of a parent table with
+    foreign keys ON cascade-deletes its children (DESIGN.md §8).
+    """
+    u = make_url(url)
+    if u.get_backend_name() != "sqlite":
+        kwargs.setdefault("pool_pre_ping", True)
+        if u.get_backend_name() == "postgresql":
+            kwargs.setdefault("connect_args", {}).setdefault("connect_timeout", 5)
+        return create_engine(u, **kwargs)
+
+    if u.database and u.database != ":memory:":
+        from pathlib import Path
+
+        Path(u.database).parent.mkdir(parents=True, exist_ok=True)
+    connect_args = kwargs.pop("connect_args", {})
+    connect_args.setdefault("check_same_thread", False)
+    connect_args.setdefault("timeout", SQLITE_BUSY_TIMEOUT_MS / 1000)
+    if "poolclass" not in kwargs:
+        kwargs.setdefault("pool_size", 10)
+        kwargs.setdefault("max_overflow", 20)
+    engine = create_engine(u, connect_args=connect_args, **kwargs)
+
+    @event.listens_for(engine, "connect")
+    def _sqlite_on_connect(dbapi_connection: Any, connection_record: Any) -> None:
+        # Take BEGIN away from the sqlite3 driver; _sqlite_on_begin emits it.
+        dbapi_connection.isolation_level = None
+        cur = dbapi_connection.cursor()
+        cur.execute("PRAGMA journal_mode=WAL")
+        cur.execute(f"PRAGMA foreign_keys={'ON' if sqlite_foreign_keys else 'OFF'}")
+        cur.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
+        cur.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable across application crashes
+        cur.close()
+
+    @event.listens_for(engine, "begin")
+    def _sqlite_on_begin(conn: Any) -> None:
+        mode = conn.get_execution_options().get("sqlite_begin", "DEFERRED")
+        conn.exec_driver_sql(f"BEGIN {mode}")
+
+    return engine
+
+
+class Database:
+    """The engine and the two session factories: one for reads, one for transactions that write."""
+
+    def __init__(self, engine: Engine) -> None:
+        self.engine = engine
+        self.is_sqlite = engine.dialect.name == "sqlite"
+        writer = engine.execution_options(sqlite_begin="IMMEDIATE") if self.is_sqlite else engine
+        self._read = sessionmaker(bind=engine, expire_on_commit=False)
+        self._write = sessionmaker(bind=writer, expire_on_commit=False)
+
+    @classmethod
+    def from_url(cls, url: str, **kwargs: Any) -> Database:
+        return cls(make_engine(url, **kwargs))
+
+    def session(self, *, write: bool = True) -> Session:
+        """A new ORM session; ``write=True`` begins with ``BEGIN IMMEDIATE`` on SQLite."""
+        return (self._write if write else self._read)()
+
+    @contextmanager
+    def transaction(self) -> Iterator[Session]:
+        """A writing session that commits on success and rolls back on any error."""
+        with self.session(write=True) as s, s.begin():
+            yield s
+
+    def ping(self) -> None:
+        with self.engine.connect() as conn:
+            conn.execute(text("SELECT 1"))
+
+    def dispose(self) -> None:
+        self.engine.dispose()

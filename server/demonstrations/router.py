@@ -1,0 +1,145 @@
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Path, Query, Request, Response, status
+
+from server.auth.dependencies import CurrentUser
+from server.demonstrations import parsing, service
+from server.demonstrations.schemas import (
+    DemonstrationCreate,
+    DemonstrationPage,
+    DemonstrationRead,
+    RecordRequest,
+)
+from server.deps import DbDep
+from server.errors import PayloadTooLarge, UnsupportedMediaType, ValidationFailed
+from server.patients.dependencies import PatientDep
+from server.schemas import PageParams
+
+router = APIRouter(tags=["demonstrations"])
+
+MAX_UPLOAD_BYTES = 16 * 1024 * 1024
+
+
+@dataclass(frozen=True)
+class Upload:
+    t_s: Any
+    x_m: Any
+    source: str
+
+
+async def _read_capped(request: Request) -> bytes:
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > MAX_UPLOAD_BYTES:
+            raise PayloadTooLarge(f"uploads are limited to {MAX_UPLOAD_BYTES // (1024 * 1024)} MiB")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+async def read_upload(request: Request) -> Upload:
+    """The demonstration in the body: JSON, CSV (``text/csv``), or a CSV file in a multipart form."""
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if ctype in ("", "application/json"):
+        t, x = parsing.from_json(await _read_capped(request))
+        return Upload(t, x, "json")
+    if ctype in ("text/csv", "text/plain", "application/csv"):
+        t, x = parsing.from_csv(await _read_capped(request))
+        return Upload(t, x, "csv")
+    if ctype == "multipart/form-data":
+        if int(request.headers.get("content-length") or 0) > MAX_UPLOAD_BYTES:
+            raise PayloadTooLarge(f"uploads are limited to {MAX_UPLOAD_BYTES // (1024 * 1024)} MiB")
+        async with request.form(max_files=1, max_fields=10) as form:
+            f = form.get("file")
+            if f is None or isinstance(f, str):
+                raise ValidationFailed("file", "send the CSV as the form field `file`")
+            t, x = parsing.from_csv(await f.read())
+        return Upload(t, x, "csv")
+    raise UnsupportedMediaType(f"send application/json, text/csv or multipart/form-data, not {ctype!r}")
+
+
+_UPLOAD_OPENAPI = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "application/json": {"schema": DemonstrationCreate.model_json_schema()},
+            "text/csv": {
+                "schema": {"type": "string"},
+                "example": "t,x\n0.00,0.000\n0.01,0.001\n",
+            },
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "properties": {"file": {"type": "string", "format": "binary"}},
+                    "required": ["file"],
+                }
+            },
+        },
+    }
+}
+
+
+@router.get(
+    "/patients/{patient_id}/demonstrations",
+    response_model=DemonstrationPage,
+    summary="The patient's demonstrations",
+)
+def list_demonstrations(
+    patient: PatientDep,
+    db: DbDep,
+    page: Annotated[PageParams, Query()],
+    samples: Annotated[bool, Query(description="Include t_s and x_m.")] = True,
+) -> DemonstrationPage:
+    items, total = service.list_for(db, patient, limit=page.limit, offset=page.offset)
+    return DemonstrationPage(items=[service.to_read(d, samples=samples) for d in items], total=total)
+
+
+@router.post(
+    "/patients/{patient_id}/demonstrations",
+    response_model=DemonstrationRead,
+    status_code=status.HTTP_201_CREATED,
+    openapi_extra=_UPLOAD_OPENAPI,
+    summary="Upload a demonstration: JSON {t_s, x_m}, or CSV t,x[,y]",
+)
+def upload_demonstration(
+    patient: PatientDep, upload: Annotated[Upload, Depends(read_upload)], db: DbDep, user: CurrentUser
+) -> DemonstrationRead:
+    return service.to_read(service.upload(db, user, patient, upload.t_s, upload.x_m, source=upload.source))
+
+
+@router.post(
+    "/patients/{patient_id}/demonstrations/record",
+    response_model=list[DemonstrationRead],
+    status_code=status.HTTP_201_CREATED,
+    summary="Record free movements of the virtual patient",
+)
+def record_demonstrations(
+    patient: PatientDep, body: RecordRequest, db: DbDep, user: CurrentUser
+) -> list[DemonstrationRead]:
+    return [service.to_read(d) for d in service.record(db, user, patient, body.count, body.seed)]
+
+
+@router.get(
+    "/patients/{patient_id}/demonstrations/{demonstration_id}",
+    response_model=DemonstrationRead,
+    summary="One demonstration with its samples",
+)
+def get_demonstration(
+    patient: PatientDep, demonstration_id: Annotated[int, Path(ge=1)], db: DbDep
+) -> DemonstrationRead:
+    return service.to_read(service.get_for(db, patient, demonstration_id))
+
+
+@router.delete(
+    "/patients/{patient_id}/demonstrations/{demonstration_id}",
+    status_code=status.HTTP_204_NO_CONTENT,
+    summary="Delete a demonstration",
+)
+def delete_demonstration(
+    patient: PatientDep, demonstration_id: Annotated[int, Path(ge=1)], db: DbDep, user: CurrentUser
+) -> Response:
+    service.delete(db, user, patient, service.get_for(db, patient, demonstration_id))
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -1,0 +1,139 @@
+"""Demonstrations: checked by the numerical core (finite, increasing time, long enough, inside the
+workspace, the patient's number of axes) and stored as arrays."""
+
+from __future__ import annotations
+
+import secrets
+from typing import Any
+
+import numpy as np
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from server.audit import service as audit
+from server.auth.models import User
+from server.demonstrations.models import Demonstration
+from server.demonstrations.schemas import DemonstrationRead
+from server.errors import NotFound, controller_error
+from server.patients.models import Patient
+
+
+def check(t_s: Any, x_m: Any, dims: int, *, field: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(t (n,), x (n, dims))`` or a 422 naming ``{field}.t_s`` / ``{field}.x_m`` (no prefix if empty)."""
+    from controller.errors import InputError
+    from controller.validation import check_trajectory
+
+    try:
+        return check_trajectory(t_s, x_m, field="demonstration", dims=dims)
+    except InputError as exc:
+        raise controller_error(exc, "demonstration", field) from exc
+
+
+def to_read(d: Demonstration, *, samples: bool = True) -> DemonstrationRead:
+    return DemonstrationRead(
+        id=d.id,
+        patient_id=d.patient_id,
+        source=d.source,
+        n_samples=d.n_samples,
+        dims=d.dims,  # type: ignore[arg-type]
+        duration_s=float(d.t_s[-1] - d.t_s[0]),
+        seed=d.seed,
+        created_by_id=d.created_by_id,
+        created_at=d.created_at,
+        t_s=d.t_s.tolist() if samples else None,
+        x_m=d.x_m.tolist() if samples else None,
+    )
+
+
+def _add(
+    db: Session,
+    user: User,
+    patient: Patient,
+    t: np.ndarray,
+    x: np.ndarray,
+    source: str,
+    seed: int | None = None,
+) -> Demonstration:
+    d = Demonstration(
+        patient_id=patient.id,
+        source=source,
+        n_samples=int(t.shape[0]),
+        dims=int(x.shape[1]),
+        t_s=t,
+        x_m=x,
+        seed=seed,
+        created_by_id=user.id,
+    )
+    db.add(d)
+    db.flush()
+    audit.record(
+        db,
+        user,
+        "demonstration.create",
+        resource_type="demonstration",
+        resource_id=d.id,
+        patient_id=patient.id,
+        changes={"source": source, "n_samples": d.n_samples, "seed": seed},
+    )
+    return d
+
+
+def upload(db: Session, user: User, patient: Patient, t_s: Any, x_m: Any, *, source: str) -> Demonstration:
+    t, x = check(t_s, x_m, patient.dims, field="csv" if source == "csv" else "")
+    d = _add(db, user, patient, t, x, source)
+    db.commit()
+    return d
+
+
+def record(db: Session, user: User, patient: Patient, count: int, seed: int | None) -> list[Demonstration]:
+    """Record ``count`` free movements of the virtual patient (all or none are stored)."""
+    from controller.errors import InputError
+    from controller.patient import record_demonstrations
+
+    seed = secrets.randbits(32) if seed is None else seed
+    try:
+        demos = record_demonstrations(patient.virtual_patient, patient.dims, count, seed)
+    except InputError as exc:
+        raise controller_error(exc) from exc
+    out = []
+    for t, x in demos:
+        t, x = check(t, x, patient.dims, field="")
+        out.append(_add(db, user, patient, t, x, "recorded", seed))
+    db.commit()
+    return out
+
+
+def list_for(db: Session, patient: Patient, *, limit: int, offset: int) -> tuple[list[Demonstration], int]:
+    q = select(Demonstration).where(Demonstration.patient_id == patient.id)
+    total = db.scalar(select(func.count()).select_from(q.subquery())) or 0
+    rows = db.scalars(q.order_by(Demonstration.id).limit(limit).offset(offset)).all()
+    return list(rows), total
+
+
+def all_for(db: Session, patient_id: int) -> list[Demonstration]:
+    return list(
+        db.scalars(
+            select(Demonstration).where(Demonstration.patient_id == patient_id).order_by(Demonstration.id)
+        )
+    )
+
+
+def get_for(db: Session, patient: Patient, demonstration_id: int) -> Demonstration:
+    d = db.get(Demonstration, demonstration_id)
+    if d is None or d.patient_id != patient.id:
+        raise NotFound(f"patient {patient.id} has no demonstration {demonstration_id}")
+    return d
+
+
+def delete(db: Session, user: User, patient: Patient, d: Demonstration) -> None:
+    audit.record(
+        db,
+        user,
+        "demonstration.delete",
+        resource_type="demonstration",
+        resource_id=d.id,
+        patient_id=patient.id,
+        changes={"source": d.source, "n_samples": d.n_samples},
+    )
+    db.delete(d)
+    db.commit()

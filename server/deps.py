@@ -1,0 +1,44 @@
+"""Dependencies shared by every router: the settings, the database session, the runner.
+
+Everything comes from ``request.app.state``, set in the lifespan (STYLE.md 11); tests swap any
+of these with ``app.dependency_overrides``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import TYPE_CHECKING, Annotated
+
+from fastapi import Depends, Request
+from sqlalchemy.orm import Session
+
+from server.config import Settings
+
+if TYPE_CHECKING:
+    from server.db import Database
+    from server.sessions.runner import SessionRunner
+
+_READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_database(request: Request) -> Database:
+    return request.app.state.db
+
+
+def get_db(request: Request) -> Iterator[Session]:
+    """One ORM session per request; requests that may write get a writing transaction."""
+    db: Database = request.app.state.db
+    with db.session(write=request.method not in _READ_METHODS) as session:
+        yield session
+
+
+def get_runner(request: Request) -> SessionRunner:
+    return request.app.state.runner
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+DbDep = Annotated[Session, Depends(get_db)]

@@ -1,0 +1,114 @@
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Path, Query, Response, status
+
+from server.audit import service as audit_service
+from server.audit.schemas import AuditEventRead, AuditPage
+from server.auth.dependencies import AdminUser, CurrentUser
+from server.deps import DbDep
+from server.patients import service
+from server.patients.dependencies import PatientDep
+from server.patients.schemas import AssignmentRead, PatientCreate, PatientPage, PatientRead, PatientUpdate
+from server.schemas import PageParams
+
+router = APIRouter(tags=["patients"])
+
+
+@router.get("/patients", response_model=PatientPage, summary="Patients the caller may see")
+def list_patients(
+    db: DbDep,
+    user: CurrentUser,
+    page: Annotated[PageParams, Query()],
+    q: Annotated[str | None, Query(max_length=64, description="Only codes starting with this.")] = None,
+) -> PatientPage:
+    items, total = service.list_patients(db, user, q=q, limit=page.limit, offset=page.offset)
+    return PatientPage(items=[PatientRead.model_validate(p) for p in items], total=total)
+
+
+@router.post(
+    "/patients",
+    response_model=PatientRead,
+    status_code=status.HTTP_201_CREATED,
+    summary="Create a patient (assigned to the creating therapist)",
+)
+def create_patient(body: PatientCreate, db: DbDep, user: CurrentUser) -> PatientRead:
+    return PatientRead.model_validate(service.create_patient(db, user, body))
+
+
+@router.get("/patients/{patient_id}", response_model=PatientRead, summary="One patient")
+def get_patient(patient: PatientDep) -> PatientRead:
+    return PatientRead.model_validate(patient)
+
+
+@router.patch("/patients/{patient_id}", response_model=PatientRead, summary="Change a patient's record")
+def update_patient(patient: PatientDep, body: PatientUpdate, db: DbDep, user: CurrentUser) -> PatientRead:
+    return PatientRead.model_validate(service.update_patient(db, user, patient, body))
+
+
+@router.delete(
+    "/patients/{patient_id}",
+    status_code=status.HTTP_204_NO_CONTENT,
+    summary="Delete a patient and all their data (the audit log keeps the code)",
+)
+def delete_patient(patient: PatientDep, db: DbDep, user: CurrentUser) -> Response:
+    service.delete_patient(db, user, patient)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.get(
+    "/patients/{patient_id}/assignments", response_model=list[AssignmentRead], summary="Assigned therapists"
+)
+def list_assignments(patient: PatientDep, db: DbDep) -> list[AssignmentRead]:
+    return [
+        AssignmentRead(patient_id=a.patient_id, user_id=a.user_id, username=name, assigned_at=a.assigned_at)
+        for a, name in service.list_assignments(db, patient)
+    ]
+
+
+@router.put(
+    "/patients/{patient_id}/assignments/{user_id}",
+    response_model=AssignmentRead,
+    summary="Assign a therapist to the patient (admin)",
+    responses={201: {"model": AssignmentRead, "description": "Newly assigned"}},
+)
+def assign(
+    patient: PatientDep, user_id: Annotated[int, Path(ge=1)], db: DbDep, admin: AdminUser, response: Response
+) -> AssignmentRead:
+    a, name, created = service.assign(db, admin, patient, user_id)
+    response.status_code = status.HTTP_201_CREATED if created else status.HTTP_200_OK
+    return AssignmentRead(
+        patient_id=a.patient_id, user_id=a.user_id, username=name, assigned_at=a.assigned_at
+    )
+
+
+@router.delete(
+    "/patients/{patient_id}/assignments/{user_id}",
+    status_code=status.HTTP_204_NO_CONTENT,
+    summary="Unassign a therapist (admin)",
+)
+def unassign(
+    patient: PatientDep, user_id: Annotated[int, Path(ge=1)], db: DbDep, admin: AdminUser
+) -> Response:
+    service.unassign(db, admin, patient, user_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.get(
+    "/patients/{patient_id}/audit", response_model=AuditPage, summary="Changes to this patient's data"
+)
+def patient_audit(patient: PatientDep, db: DbDep, page: Annotated[PageParams, Query()]) -> AuditPage:
+    items, total = audit_service.list_events(db, patient_id=patient.id, limit=page.limit, offset=page.offset)
+    return AuditPage(items=[AuditEventRead.model_validate(e) for e in items], total=total)
+
+
+@router.get("/audit", response_model=AuditPage, summary="The whole audit log (admin)", tags=["audit"])
+def audit_log(
+    db: DbDep,
+    admin: AdminUser,
+    page: Annotated[PageParams, Query()],
+    patient_id: Annotated[int | None, Query(ge=1)] = None,
+) -> AuditPage:
+    items, total = audit_service.list_events(db, patient_id=patient_id, limit=page.limit, offset=page.offset)
+    return AuditPage(items=[AuditEventRead.model_validate(e) for e in items], total=total)

@@ -1,0 +1,121 @@
+"""Patients and their virtual-patient model (the scenario ``patient`` of ``phri simulate``)."""
+
+from __future__ import annotations
+
+import datetime as _dt
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, field_validator
+
+from server.schemas import Page, Schema
+
+Side = Literal["left", "right", "both", "none"]
+CODE_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+
+
+class MinimumJerkMotion(Schema):
+    """Intended path from the minimum-jerk model (ilc-prescribed-force Eq. (39))."""
+
+    kind: Literal["minimum_jerk"]
+    start_m: float | list[float] | None = Field(default=None, description="Start [m], one number per axis.")
+    goal_m: float | list[float] | None = Field(default=None, description="Goal [m], ≥ 1 cm from the start.")
+    duration_s: float | None = Field(default=None, ge=0.2, le=30.0, description="Movement duration η_h [s].")
+
+
+class SampledMotion(Schema):
+    """Intended path from recorded samples (interpolated)."""
+
+    kind: Literal["samples"]
+    t_s: list[float] = Field(description="Sample times [s], strictly increasing.")
+    x_m: list[float] | list[list[float]] = Field(description="Positions [m], one row per sample.")
+
+
+Motion = Annotated[MinimumJerkMotion | SampledMotion, Field(discriminator="kind")]
+
+
+class Tremor(Schema):
+    amplitude_n: float | None = Field(default=None, ge=0.0, le=5.0, description="Tremor force amplitude [N].")
+    frequency_hz: float | None = Field(default=None, ge=0.0, le=20.0, description="Tremor frequency [Hz].")
+
+
+class VirtualPatient(Schema):
+    """The simulated patient a session runs against; every field has a default (DESIGN.md §3).
+
+    The arm is a spring about the intended path, ``f_h = -K_h (x - x_h)``.
+    """
+
+    stiffness_n_per_m: float | list[float] | list[list[float]] | None = Field(
+        default=None,
+        description="Arm stiffness K_h [N/m]: a number, or in 2-D a symmetric 2×2 matrix (eigenvalues 5–5000).",
+    )
+    motion: Motion | None = Field(default=None, description="The intended path x_h(t).")
+    speed_variation: float | None = Field(
+        default=None, ge=0.0, le=0.5, description="Each movement's duration × U[1−v, 1+v]."
+    )
+    sensor_noise_n: float | None = Field(
+        default=None, ge=0.0, le=5.0, description="Force-sensor noise, standard deviation [N]."
+    )
+    tremor: Tremor | None = Field(default=None, description="Physiological tremor, a force.")
+
+    def as_config(self) -> dict[str, Any]:
+        return self.model_dump(exclude_none=True)
+
+
+def _check_birth_year(v: int | None) -> int | None:
+    if v is not None and not 1900 <= v <= _dt.date.today().year:
+        raise ValueError(f"must be between 1900 and {_dt.date.today().year}")
+    return v
+
+
+class PatientCreate(Schema):
+    code: str = Field(pattern=CODE_PATTERN, description="Pseudonymous code, unique in the clinic.")
+    display_name: str = Field(default="", max_length=200)
+    birth_year: int | None = None
+    affected_side: Side | None = None
+    notes: str = Field(default="", max_length=10_000)
+    dims: Literal[1, 2] | None = Field(
+        default=None, description="Axes of the task (1 or 2); inferred from the virtual patient when omitted."
+    )
+    virtual_patient: VirtualPatient = Field(default_factory=VirtualPatient)
+
+    _birth_year = field_validator("birth_year")(_check_birth_year)
+
+
+class PatientUpdate(Schema):
+    """Every field optional; only those sent change."""
+
+    code: str | None = Field(default=None, pattern=CODE_PATTERN)
+    display_name: str | None = Field(default=None, max_length=200)
+    birth_year: int | None = None
+    affected_side: Side | None = None
+    notes: str | None = Field(default=None, max_length=10_000)
+    dims: Literal[1, 2] | None = None
+    virtual_patient: VirtualPatient | None = None
+
+    _birth_year = field_validator("birth_year")(_check_birth_year)
+
+
+class PatientRead(Schema):
+    id: int
+    code: str
+    display_name: str
+    birth_year: int | None
+    affected_side: Side | None
+    notes: str
+    dims: int
+    virtual_patient: dict[str, Any] = Field(
+        description="The virtual-patient model with every default filled in."
+    )
+    created_by_id: int | None
+    created_at: _dt.datetime
+    updated_at: _dt.datetime
+
+
+class AssignmentRead(Schema):
+    patient_id: int
+    user_id: int
+    username: str
+    assigned_at: _dt.datetime
+
+
+PatientPage = Page[PatientRead]

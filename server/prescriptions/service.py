@@ -1,0 +1,77 @@
+"""Prescriptions: validated by the numerical core (no law above 20 N), immutable once written."""
+
+from __future__ import annotations
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from server.audit import service as audit
+from server.auth.models import User
+from server.errors import NotFound, controller_error
+from server.patients.models import Patient
+from server.prescriptions.models import Prescription
+from server.prescriptions.schemas import PrescriptionCreate, PrescriptionRead
+
+
+def parse(mode: str, profile: dict) -> object:
+    """The core's ``Prescription`` for ``{mode, profile}``, or a 422 naming ``mode``/``profile.*``."""
+    from controller.errors import InputError
+    from controller.forces import parse_prescription
+
+    try:
+        return parse_prescription({"mode": mode, "profile": profile}, field_prefix="prescription")
+    except InputError as exc:
+        raise controller_error(exc, "prescription", "") from exc
+
+
+def to_read(p: Prescription) -> PrescriptionRead:
+    rx = parse(p.mode, p.profile)
+    return PrescriptionRead(
+        id=p.id,
+        patient_id=p.patient_id,
+        name=p.name,
+        mode=p.mode,
+        profile=p.profile,
+        peak_force_n=rx.peak_n,
+        created_by_id=p.created_by_id,
+        created_at=p.created_at,  # type: ignore[attr-defined]
+    )
+
+
+def create(db: Session, user: User, patient: Patient, data: PrescriptionCreate) -> Prescription:
+    rx = parse(data.mode, data.profile.model_dump())
+    normalised = rx.to_dict()  # type: ignore[attr-defined]
+    p = Prescription(
+        patient_id=patient.id,
+        name=data.name,
+        mode=normalised["mode"],
+        profile=normalised["profile"],
+        created_by_id=user.id,
+    )
+    db.add(p)
+    db.flush()
+    audit.record(
+        db,
+        user,
+        "prescription.create",
+        resource_type="prescription",
+        resource_id=p.id,
+        patient_id=patient.id,
+        changes={"name": p.name, "mode": p.mode, "profile": p.profile},
+    )
+    db.commit()
+    return p
+
+
+def list_for(db: Session, patient: Patient, *, limit: int, offset: int) -> tuple[list[Prescription], int]:
+    q = select(Prescription).where(Prescription.patient_id == patient.id)
+    total = db.scalar(select(func.count()).select_from(q.subquery())) or 0
+    rows = db.scalars(q.order_by(Prescription.id.desc()).limit(limit).offset(offset)).all()
+    return list(rows), total
+
+
+def get_for(db: Session, patient: Patient, prescription_id: int) -> Prescription:
+    p = db.get(Prescription, prescription_id)
+    if p is None or p.patient_id != patient.id:
+        raise NotFound(f"patient {patient.id} has no prescription {prescription_id}")
+    return p

@@ -1,0 +1,78 @@
+"""Therapy sessions and their iterations, each iteration written as it completes."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+import numpy as np
+from sqlalchemy import JSON, BigInteger, CheckConstraint, Double, ForeignKey, String, Text, UniqueConstraint
+from sqlalchemy.orm import Mapped, mapped_column
+
+from server.db import ArrayBundle, Base, UTCDateTime, utcnow
+
+STATUSES = ("queued", "running", "completed", "stopped", "failed", "interrupted")
+ACTIVE_STATUSES = ("queued", "running")
+PACES = ("fast", "realtime")
+
+
+class TherapySession(Base):
+    """A session of ``iterations`` iterations with one learner, run by the session runner.
+
+    ``scenario`` and ``demonstrations`` are a snapshot taken at creation, so a resumed session
+    runs the same scenario even if the patient's record changed since. ``attempt`` fences
+    runners: each claim increments it and a runner writes only while its attempt is current.
+    """
+
+    __tablename__ = "sessions"
+    __table_args__ = (
+        CheckConstraint(
+            "status IN ('queued', 'running', 'completed', 'stopped', 'failed', 'interrupted')", name="status"
+        ),
+        CheckConstraint("pace IN ('fast', 'realtime')", name="pace"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    patient_id: Mapped[int] = mapped_column(ForeignKey("patients.id", ondelete="CASCADE"), index=True)
+    prescription_id: Mapped[int] = mapped_column(
+        ForeignKey("prescriptions.id", ondelete="CASCADE"), index=True
+    )
+    method: Mapped[str] = mapped_column(String(32))
+    iterations: Mapped[int]
+    pace: Mapped[str] = mapped_column(String(16))
+    seed: Mapped[int] = mapped_column(BigInteger)
+    status: Mapped[str] = mapped_column(String(16), default="queued", index=True)
+    stop_requested: Mapped[bool] = mapped_column(default=False)
+    attempt: Mapped[int] = mapped_column(default=0)
+    completed_iterations: Mapped[int] = mapped_column(default=0)
+    error: Mapped[str | None] = mapped_column(Text)
+    learner_options: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    # A reference, not a foreign key (it would make a cycle with learned_trajectories.session_id).
+    warm_start_trajectory_id: Mapped[int | None]
+    scenario: Mapped[dict[str, Any]] = mapped_column(JSON, deferred=True)
+    demonstrations: Mapped[dict[str, np.ndarray] | None] = mapped_column(ArrayBundle, deferred=True)
+    created_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+
+
+class SessionIteration(Base):
+    """One completed iteration: the fields of ``summary.json``, the traces, the learner's state after it."""
+
+    __tablename__ = "session_iterations"
+    __table_args__ = (UniqueConstraint("session_id", "index"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"))
+    index: Mapped[int]
+    phase: Mapped[str] = mapped_column(String(32))
+    duration_s: Mapped[float] = mapped_column(Double)
+    performance_index: Mapped[float | None] = mapped_column(Double)
+    force_error_rms_n: Mapped[float | None] = mapped_column(Double)
+    true_force_error_rms_n: Mapped[float | None] = mapped_column(Double)
+    parameters: Mapped[dict[str, Any]] = mapped_column(JSON)
+    stopped: Mapped[bool] = mapped_column(default=False)
+    traces: Mapped[dict[str, np.ndarray]] = mapped_column(ArrayBundle, deferred=True)
+    learner_state: Mapped[dict[str, Any]] = mapped_column(JSON, deferred=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)

@@ -1,0 +1,55 @@
+"""Turning the numerical core's iteration records into rows and JSON (no NaN, no numpy types)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+TRACE_KEYS = ("t_s", "x_m", "x_r_m", "x_h_m", "f_h_n", "f_true_n", "f_d_n")
+
+
+def jsonable(v: Any) -> Any:
+    """Plain JSON values: numpy scalars and arrays become Python numbers and lists; NaN/inf become None."""
+    if isinstance(v, dict):
+        return {str(k): jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return jsonable(v.tolist())
+    if isinstance(v, bool | np.bool_):
+        return bool(v)
+    if isinstance(v, int | np.integer):
+        return int(v)
+    if isinstance(v, float | np.floating):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    return v
+
+
+def finite_or_none(v: Any) -> float | None:
+    if v is None:
+        return None
+    f = float(v)
+    return f if math.isfinite(f) else None
+
+
+def traces_of(record: dict[str, Any]) -> dict[str, np.ndarray]:
+    traces = record.get("traces") or {}
+    return {k: np.asarray(v) for k, v in traces.items()}
+
+
+def iteration_fields(record: dict[str, Any]) -> dict[str, Any]:
+    """The columns of a :class:`~server.sessions.models.SessionIteration` from a core record."""
+    return {
+        "index": int(record["index"]),
+        "phase": str(record.get("phase", "")),
+        "duration_s": float(record.get("duration_s", 0.0)),
+        "performance_index": finite_or_none(record.get("performance_index")),
+        "force_error_rms_n": finite_or_none(record.get("force_error_rms_n")),
+        "true_force_error_rms_n": finite_or_none(record.get("true_force_error_rms_n")),
+        "parameters": jsonable(record.get("parameters") or {}),
+        "stopped": bool(record.get("stopped", False)),
+        "traces": traces_of(record),
+    }

@@ -1,0 +1,386 @@
+"""The session runner: runs sessions in background threads and persists each iteration as it completes.
+
+One :class:`SessionRunner` per app, made in the lifespan. A session goes
+
+    queued ──claim──▶ running ──▶ completed | stopped | failed
+                          └── shutdown / crash ──▶ interrupted ──resume──▶ queued
+
+* **Durable.** Each iteration is committed in its own transaction together with the learner's
+  state after it, so a crash loses at most the iteration in flight and ``resume`` continues from
+  the stored state.
+* **Fenced.** A claim increments ``sessions.attempt``; every write is conditional on that attempt
+  and on ``status = 'running'``, so a runner that lost its session (an app restarted beside it,
+  or a shutdown that gave up waiting) can never write into it again.
+* **Pluggable pacing.** ``runner.pacers[pace]`` runs one iteration; the live-session work replaces
+  ``"realtime"`` with a 1 kHz wall-clock stepper. The stop event is checked between iterations
+  and handed to the pacer so it can stop within one.
+* **Observable.** ``subscribe(fn)`` receives a :class:`RunnerEvent` for every status change and
+  every completed iteration (with full traces); the live state bus subscribes here. A listener
+  that raises is logged and never disturbs the loop.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import wait as wait_futures
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from sqlalchemy import select, update
+
+from server.db import Database, utcnow
+from server.sessions.models import SessionIteration, TherapySession
+from server.sessions.records import iteration_fields, jsonable
+
+log = logging.getLogger("phri.runner")
+
+
+class SessionRunLike(Protocol):
+    """What the runner needs of ``controller.session.SessionRun``."""
+
+    total: int
+    completed: int
+
+    def run_iteration(self) -> dict[str, Any]: ...
+    def learner_state(self) -> dict[str, Any]: ...
+    def learned_trajectory(self) -> dict[str, Any]: ...
+
+
+RunFactory = Callable[[dict[str, Any], dict[str, Any] | None], SessionRunLike]
+
+
+def controller_run(scenario: dict[str, Any], learner_state: dict[str, Any] | None) -> SessionRunLike:
+    from controller.session import SessionRun
+
+    return SessionRun(scenario, learner_state=learner_state)
+
+
+class Pacer(Protocol):
+    def run_iteration(self, run: SessionRunLike, stop: threading.Event) -> dict[str, Any]: ...
+
+
+class FastPacer:
+    """As fast as the simulation goes."""
+
+    def run_iteration(self, run: SessionRunLike, stop: threading.Event) -> dict[str, Any]:
+        return run.run_iteration()
+
+
+@dataclass
+class RealtimePacer:
+    """Each iteration takes (at least) its movement's duration of wall time, then ``rest_s`` of rest.
+
+    A stand-in until the 1 kHz stepper exists: the iteration is computed at once and the
+    pacer waits out the rest of its duration (a stop cuts the wait short).
+    """
+
+    rest_s: float = 0.0
+
+    def run_iteration(self, run: SessionRunLike, stop: threading.Event) -> dict[str, Any]:
+        t0 = time.monotonic()
+        record = run.run_iteration()
+        remaining = float(record.get("duration_s") or 0.0) - (time.monotonic() - t0)
+        if remaining > 0:
+            stop.wait(remaining)
+        if self.rest_s > 0 and run.completed < run.total:
+            stop.wait(self.rest_s)
+        return record
+
+
+@dataclass(frozen=True)
+class RunnerEvent:
+    kind: str  # "status" | "iteration"
+    session_id: int
+    patient_id: int
+    status: str
+    completed: int
+    total: int
+    record: dict[str, Any] | None = None  # the core's record (numpy traces) for "iteration"
+
+
+@dataclass
+class _Claim:
+    session_id: int
+    patient_id: int
+    prescription_id: int
+    method: str
+    attempt: int
+    pace: str
+    total: int
+    completed: int
+    scenario: dict[str, Any]
+    learner_state: dict[str, Any] | None
+
+
+class _Fenced(Exception):
+    """This runner no longer owns the session."""
+
+
+@dataclass
+class _Job:
+    stop: threading.Event = field(default_factory=threading.Event)
+    attempt: int | None = None
+    future: Future[None] | None = None
+
+
+class SessionRunner:
+    def __init__(
+        self,
+        db: Database,
+        *,
+        workers: int = 1,
+        realtime_rest_s: float = 0.0,
+        shutdown_timeout_s: float = 5.0,
+        run_factory: RunFactory = controller_run,
+    ) -> None:
+        self.db = db
+        self.run_factory = run_factory
+        self.shutdown_timeout_s = shutdown_timeout_s
+        self.pacers: dict[str, Pacer] = {"fast": FastPacer(), "realtime": RealtimePacer(realtime_rest_s)}
+        self._workers = workers
+        self._executor: ThreadPoolExecutor | None = None
+        self._jobs: dict[int, _Job] = {}
+        self._lock = threading.Lock()
+        self._listeners: list[Callable[[RunnerEvent], None]] = []
+        self._closing = threading.Event()
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def start(self) -> None:
+        self._executor = ThreadPoolExecutor(max_workers=self._workers, thread_name_prefix="phri-session")
+
+    def shutdown(self) -> None:
+        """Stop every session; those that do not finish in time are marked ``interrupted``."""
+        self._closing.set()
+        with self._lock:
+            jobs = dict(self._jobs)
+        for job in jobs.values():
+            job.stop.set()
+        if self._executor is not None:
+            self._executor.shutdown(wait=False, cancel_futures=True)
+        futures = [j.future for j in jobs.values() if j.future is not None]
+        if futures:
+            wait_futures(futures, timeout=self.shutdown_timeout_s)
+        with self._lock:
+            left = dict(self._jobs)
+        for sid, job in left.items():
+            self._mark_interrupted(sid, job.attempt)
+
+    # -- API used by the routers -------------------------------------------------------------
+    def submit(self, session_id: int) -> None:
+        if self._executor is None or self._closing.is_set():
+            raise RuntimeError("the session runner is not running")
+        with self._lock:
+            if session_id in self._jobs:
+                return
+            job = self._jobs[session_id] = _Job()
+            job.future = self._executor.submit(self._run, session_id, job)
+
+    def request_stop(self, session_id: int) -> None:
+        with self._lock:
+            job = self._jobs.get(session_id)
+        if job is not None:
+            job.stop.set()
+
+    def is_active(self, session_id: int) -> bool:
+        with self._lock:
+            return session_id in self._jobs
+
+    def subscribe(self, listener: Callable[[RunnerEvent], None]) -> Callable[[], None]:
+        """Call ``listener`` on every event (from the runner's thread); returns the unsubscribe."""
+        self._listeners.append(listener)
+        return lambda: self._listeners.remove(listener) if listener in self._listeners else None
+
+    def publish(self, event: RunnerEvent) -> None:
+        for listener in list(self._listeners):
+            try:
+                listener(event)
+            except Exception:
+                log.exception("session event listener failed")
+
+    def wait_idle(self, timeout: float = 30.0) -> bool:
+        """Block until no session is running or queued here (tests, benchmarks)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                if not self._jobs:
+                    return True
+            time.sleep(0.01)
+        return False
+
+    # -- the job -----------------------------------------------------------------------------
+    def _run(self, session_id: int, job: _Job) -> None:
+        claim: _Claim | None = None
+        try:
+            claim = self._claim(session_id)
+            if claim is None:
+                return
+            job.attempt = claim.attempt
+            self._event("status", claim, "running")
+            self._loop(claim, job.stop)
+        except _Fenced:
+            log.warning("session %s: taken over elsewhere; this runner stops writing to it", session_id)
+        except Exception as exc:
+            log.exception("session %s failed", session_id)
+            if claim is not None:
+                self._fail(claim, exc)
+        finally:
+            with self._lock:
+                self._jobs.pop(session_id, None)
+
+    def _loop(self, claim: _Claim, stop: threading.Event) -> None:
+        from controller.errors import InputError
+
+        try:
+            run = self.run_factory(claim.scenario, claim.learner_state)
+        except InputError as exc:
+            self._fail(claim, exc)
+            return
+        if run.completed != claim.completed:
+            raise RuntimeError(
+                f"the learner state resumes after {run.completed} iterations but {claim.completed} are stored"
+            )
+        pacer = self.pacers.get(claim.pace) or self.pacers["fast"]
+        while run.completed < run.total and not stop.is_set():
+            record = pacer.run_iteration(run, stop)
+            if record.get("stopped"):
+                # Cut short within the iteration: the learner did not learn from it and it is not a
+                # completed iteration (a resume runs it again), so it is not stored.
+                break
+            if self._persist(claim, record, run.learner_state()):
+                stop.set()  # a stop was requested through the database
+            claim.completed += 1
+            self._event("iteration", claim, "running", record)
+        if run.completed >= run.total:
+            status = "completed"
+        elif self._closing.is_set():
+            status = "interrupted"
+        else:
+            status = "stopped"
+        self._finish(claim, status, run)
+
+    # -- database steps, each its own transaction --------------------------------------------
+    def _claim(self, session_id: int) -> _Claim | None:
+        with self.db.transaction() as s:
+            sess = s.get(TherapySession, session_id)
+            if sess is None or sess.status != "queued":
+                return None
+            sess.status = "running"
+            sess.attempt += 1
+            sess.started_at = sess.started_at or utcnow()
+            sess.finished_at = None
+            last = s.execute(
+                select(SessionIteration.learner_state)
+                .where(SessionIteration.session_id == session_id)
+                .order_by(SessionIteration.index.desc())
+                .limit(1)
+            ).scalar_one_or_none()
+            scenario = dict(sess.scenario)
+            demos = sess.demonstrations or {}
+            n = len(demos) // 2
+            scenario["demonstration_data"] = [
+                {"t_s": demos[f"t_s_{i}"].tolist(), "x_m": demos[f"x_m_{i}"].tolist()} for i in range(n)
+            ]
+            return _Claim(
+                session_id=sess.id,
+                patient_id=sess.patient_id,
+                prescription_id=sess.prescription_id,
+                method=sess.method,
+                attempt=sess.attempt,
+                pace=sess.pace,
+                total=sess.iterations,
+                completed=sess.completed_iterations,
+                scenario=scenario,
+                learner_state=last,
+            )
+
+    def _owned(self, claim: _Claim) -> Any:
+        return (
+            (TherapySession.id == claim.session_id)
+            & (TherapySession.attempt == claim.attempt)
+            & (TherapySession.status == "running")
+        )
+
+    def _persist(self, claim: _Claim, record: dict[str, Any], learner_state: dict[str, Any]) -> bool:
+        """Commit one iteration; returns whether a stop was requested in the database."""
+        with self.db.transaction() as s:
+            res = s.execute(
+                update(TherapySession)
+                .where(self._owned(claim), TherapySession.completed_iterations == claim.completed)
+                .values(completed_iterations=claim.completed + 1)
+            )
+            if res.rowcount != 1:
+                raise _Fenced
+            s.add(
+                SessionIteration(
+                    session_id=claim.session_id,
+                    learner_state=jsonable(learner_state),
+                    **iteration_fields(record),
+                )
+            )
+            return bool(
+                s.scalar(select(TherapySession.stop_requested).where(TherapySession.id == claim.session_id))
+            )
+
+    def _finish(self, claim: _Claim, status: str, run: SessionRunLike) -> None:
+        from server.trajectories import service as trajectories
+
+        with self.db.transaction() as s:
+            res = s.execute(
+                update(TherapySession).where(self._owned(claim)).values(status=status, finished_at=utcnow())
+            )
+            if res.rowcount != 1:
+                raise _Fenced
+            if status in ("completed", "stopped") and claim.completed > 0:
+                trajectories.save_learned(
+                    s,
+                    patient_id=claim.patient_id,
+                    prescription_id=claim.prescription_id,
+                    session_id=claim.session_id,
+                    learned=run.learned_trajectory(),
+                )
+        self._event("status", claim, status)
+
+    def _fail(self, claim: _Claim, exc: BaseException) -> None:
+        from controller.errors import ControllerError
+
+        if isinstance(exc, ControllerError):
+            message = f"{exc.field}: {exc.message}"
+        else:
+            message = f"internal error ({type(exc).__name__}); see the server log"
+        with self.db.transaction() as s:
+            res = s.execute(
+                update(TherapySession)
+                .where(self._owned(claim))
+                .values(status="failed", error=message, finished_at=utcnow())
+            )
+        if res.rowcount == 1:
+            self._event("status", claim, "failed")
+
+    def _mark_interrupted(self, session_id: int, attempt: int | None) -> None:
+        try:
+            with self.db.transaction() as s:
+                q = update(TherapySession).where(TherapySession.id == session_id)
+                if attempt is None:
+                    q = q.where(TherapySession.status == "queued")
+                else:
+                    q = q.where(TherapySession.attempt == attempt, TherapySession.status == "running")
+                s.execute(q.values(status="interrupted", finished_at=utcnow()))
+        except Exception:
+            log.exception("session %s: could not mark it interrupted at shutdown", session_id)
+
+    def _event(self, kind: str, claim: _Claim, status: str, record: dict[str, Any] | None = None) -> None:
+        self.publish(
+            RunnerEvent(
+                kind=kind,
+                session_id=claim.session_id,
+                patient_id=claim.patient_id,
+                status=status,
+                completed=claim.completed,
+                total=claim.total,
+                record=record,
+            )
+        )

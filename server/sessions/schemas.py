@@ -1,0 +1,84 @@
+"""Sessions: ``POST /sessions`` and the status with every completed iteration (``summary.json`` fields)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import Field
+
+from server.schemas import Page, Schema
+
+# DESIGN.md §4 (contract): the learners' names.
+Method = Literal["paper-ilc", "paper-dmp", "p2p-ilc", "fixed-impedance", "best"]
+METHODS: tuple[str, ...] = Method.__args__  # type: ignore[attr-defined]
+Pace = Literal["fast", "realtime"]
+Status = Literal["queued", "running", "completed", "stopped", "failed", "interrupted"]
+MAX_ITERATIONS = 100
+
+
+class SessionCreate(Schema):
+    patient_id: int = Field(ge=1)
+    prescription_id: int = Field(ge=1, description="One of the patient's prescriptions.")
+    method: Method = Field(default="best", description="The learner (DESIGN.md §4).")
+    iterations: int = Field(default=10, ge=1, le=MAX_ITERATIONS, description="Iterations to run.")
+    pace: Pace = Field(
+        default="fast", description="`fast`: as fast as possible; `realtime`: paced at the wall clock."
+    )
+    seed: int | None = Field(default=None, ge=0, le=2**32 - 1, description="Drawn (and stored) when omitted.")
+    learner_options: dict[str, Any] = Field(default_factory=dict, description="Passed to the learner.")
+    warm_start: bool = Field(
+        default=True,
+        description="Start from the newest learned trajectory of this patient and prescription "
+        "(ilc-prescribed-force Remark 5).",
+    )
+
+
+class IterationRead(Schema):
+    """One completed iteration, with the fields of ``summary.json``."""
+
+    index: int
+    phase: str
+    duration_s: float = Field(description="Duration of the movement [s].")
+    performance_index: float | None
+    force_error_rms_n: float | None = Field(description="RMS of (sensor force − f_d) [N].")
+    true_force_error_rms_n: float | None = Field(description="The same without sensor noise [N].")
+    parameters: dict[str, Any] = Field(description="The learner's parameters after this iteration.")
+    stopped: bool = Field(description="The iteration was cut short by a stop.")
+    created_at: datetime
+
+
+class IterationDetail(IterationRead):
+    traces: dict[str, list[Any]] = Field(
+        description="Full-rate traces: t_s (n,), and x_m, x_r_m, x_h_m, f_h_n, f_true_n, f_d_n (n, dims)."
+    )
+
+
+class SessionRead(Schema):
+    id: int
+    patient_id: int
+    prescription_id: int
+    method: Method
+    pace: Pace
+    seed: int
+    status: Status
+    iterations_planned: int = Field(description="The `iterations` the session was created with.")
+    completed_iterations: int
+    stop_requested: bool
+    error: str | None = Field(description="Why the session failed.")
+    learner_options: dict[str, Any]
+    warm_start_trajectory_id: int | None = Field(description="The learned trajectory it started from.")
+    created_by_id: int | None
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    iterations: list[IterationRead] = Field(description="Every completed iteration, in order.")
+
+
+class SessionDetail(SessionRead):
+    scenario: dict[str, Any] = Field(
+        description="The scenario the learner runs (demonstration samples omitted)."
+    )
+
+
+SessionPage = Page[SessionRead]
