@@ -648,7 +648,7 @@ def iteration_metrics(
     return metrics
 
 
-_ETA_KEYS = ("duration_s", "eta")
+_ETA_KEYS = ("eta_h", "duration_s", "eta")
 _MU_KEYS = ("gain_m_per_n", "mu")
 
 
@@ -708,9 +708,11 @@ def session_metrics(iterations: Sequence[Mapping[str, Any]], tol_rel: float = 0.
         In order. Each has ``performance_index`` and ``force_error_rms_n`` (or the same in its ``metrics``
         as ``performance_index_ilc`` / ``force_error_rms_n``), and optionally ``index`` (1-based; the
         position + 1 by default), ``phase``, ``true_force_error_rms_n``, ``metrics`` and ``parameters``.
-        The learned duration ``η̂_h`` is read from ``parameters["duration_s"]`` or ``["eta"]`` [s], the
-        gain ``μ̂_h`` from ``["gain_m_per_n"]`` or ``["mu"]`` [m/N], each from the last iteration that
-        carries it; a value is a number or a list (one per axis).
+        The learned duration ``η̂_h`` is read from ``parameters["eta_h"]`` (the estimate step 2 of
+        paper-ilc carries), else ``["duration_s"]`` or ``["eta"]`` [s]; the gain ``μ̂_h`` from
+        ``["gain_m_per_n"]`` or ``["mu"]`` [m/N]; each from the last iteration that carries one of the
+        keys; a value is a number or a list (one per axis). For a method that does not learn a duration,
+        ``duration_s`` is the planned one: prefer the learner's own ``estimates`` where they exist.
     tol_rel : float, default 0.05
         Relative band of :func:`convergence_iteration`.
 

@@ -247,6 +247,18 @@ def test_session_metrics_finds_convergence_and_learned_parameters():
     assert by_phase["mu"]["converged_iteration_force_error"] >= 8
 
 
+def test_session_metrics_prefers_the_paper_ilc_step_two_estimate_of_eta():
+    # paper-ilc: step 1 carries the trial duration, step 2 the estimate eta_h it settled on
+    its = [
+        {"performance_index": 9.0, "force_error_rms_n": 3.0, "parameters": {"eta": 1.2, "duration_s": 1.2}},
+        {"performance_index": 5.0, "force_error_rms_n": 2.0, "parameters": {"eta": 0.97, "duration_s": 0.97}},
+        {"performance_index": 4.0, "force_error_rms_n": 1.0, "parameters": {"mu": -0.02, "eta_h": 0.99}},
+    ]
+    summary = metrics.session_metrics(its)
+    assert summary["eta_hat_s"] == pytest.approx(0.99)
+    assert summary["k_hat_n_per_m"] == pytest.approx(50.0)
+
+
 def test_session_metrics_scalar_gain_gives_scalar_stiffness():
     its = [{"performance_index": 2.0, "force_error_rms_n": 1.0, "parameters": {"mu": -0.01}}]
     summary = metrics.session_metrics(its)

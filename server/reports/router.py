@@ -1,0 +1,85 @@
+"""Reports and exports (contract paths): a session's PDF, CSV and JSON; a patient's PDF.
+
+Access is the patient's: ``SessionDep`` and ``PatientDep`` load-or-404 for whoever may not see the
+patient. Handlers are plain ``def`` — rendering is CPU work, so FastAPI runs them in its thread pool.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Response
+from fastapi.responses import JSONResponse
+
+from server.deps import DbDep
+from server.patients.dependencies import PatientDep
+from server.reports import service
+from server.reports.export import session_to_csv, session_to_json
+from server.reports.render import render_patient_report, render_session_report
+from server.sessions.dependencies import SessionDep
+
+router = APIRouter(tags=["reports"])
+
+_PDF: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"application/pdf": {}}, "description": "The report as a PDF document."}
+}
+_CSV: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"text/csv": {}}, "description": "One row per iteration: summary fields and metrics."}
+}
+
+
+def _disposition(kind: str, filename: str) -> dict[str, str]:
+    return {"Content-Disposition": f'{kind}; filename="{filename}"'}
+
+
+@router.get(
+    "/sessions/{session_id}/report.pdf",
+    response_class=Response,
+    responses=_PDF,
+    summary="The session report for clinicians (PDF)",
+)
+def session_report(sess: SessionDep, db: DbDep) -> Response:
+    pdf = render_session_report(service.session_document(db, sess))
+    return Response(
+        pdf, media_type="application/pdf", headers=_disposition("inline", f"session-{sess.id}.pdf")
+    )
+
+
+@router.get(
+    "/patients/{patient_id}/report.pdf",
+    response_class=Response,
+    responses=_PDF,
+    summary="The patient's progress over every session (PDF)",
+)
+def patient_report(patient: PatientDep, db: DbDep) -> Response:
+    pdf = render_patient_report(
+        service.patient_document(patient), service.patient_session_documents(db, patient)
+    )
+    return Response(
+        pdf, media_type="application/pdf", headers=_disposition("inline", f"patient-{patient.code}.pdf")
+    )
+
+
+@router.get(
+    "/sessions/{session_id}/export.csv",
+    response_class=Response,
+    responses=_CSV,
+    summary="The session's iterations as CSV (summary fields and metrics)",
+)
+def session_csv(sess: SessionDep, db: DbDep) -> Response:
+    text = session_to_csv(service.session_document(db, sess, with_traces=False))
+    return Response(
+        text,
+        media_type="text/csv; charset=utf-8",
+        headers=_disposition("attachment", f"session-{sess.id}.csv"),
+    )
+
+
+@router.get(
+    "/sessions/{session_id}/export.json",
+    response_class=JSONResponse,
+    summary="The whole session as JSON, traces at full rate, for offline analysis",
+)
+def session_json(sess: SessionDep, db: DbDep) -> JSONResponse:
+    document = session_to_json(service.session_document(db, sess))
+    return JSONResponse(document, headers=_disposition("attachment", f"session-{sess.id}.json"))
