@@ -149,17 +149,37 @@ def loc_to_field(loc: Sequence[str | int], body: Any = None) -> str:
 
 def _message(err: dict[str, Any]) -> str:
     msg = str(err.get("msg", "invalid value"))
-    if err.get("type") == "json_invalid":
-        return "the request body is not valid JSON"
-    if err.get("type") == "missing":
+    kind = err.get("type")
+    ctx = err.get("ctx") or {}
+    if kind == "json_invalid":
+        where = err.get("loc", ())[-1:]
+        at = f" at character {where[0]}" if where and isinstance(where[0], int) else ""
+        return f"the request body is not valid JSON{at} ({ctx.get('error', 'syntax error')})"
+    if kind == "missing":
+        return "is required"
+    if kind == "union_tag_invalid":
+        return f"unknown {ctx.get('tag')!r}; one of {ctx.get('expected_tags')}"
+    if kind == "union_tag_not_found":
         return "is required"
     return msg.removeprefix("Value error, ")
+
+
+def _field_of(err: dict[str, Any], body: Any) -> str:
+    kind = err.get("type")
+    if kind == "json_invalid":
+        return "body"
+    field = loc_to_field(err.get("loc", ()), body)
+    if kind in ("union_tag_invalid", "union_tag_not_found"):
+        disc = str((err.get("ctx") or {}).get("discriminator", "")).strip("'\"")
+        if disc:
+            field = disc if field == "body" else f"{field}.{disc}"
+    return field
 
 
 def request_validation_errors(errors: Sequence[dict[str, Any]], body: Any) -> list[dict[str, str]]:
     merged: dict[str, list[str]] = {}
     for err in errors:
-        field = loc_to_field(err.get("loc", ()), body)
+        field = _field_of(err, body)
         msgs = merged.setdefault(field, [])
         m = _message(err)
         if m not in msgs:

@@ -1,0 +1,238 @@
+"""Sessions are durable: stop, resume, failure, shutdown, and a server killed in the middle.
+
+"Killed" is simulated faithfully: the first app's runner is held inside an iteration (where a crash
+would find it) while a fresh app starts on the same database — as a restarted process would —
+marks the session ``interrupted``, and resumes it. Oracle for the resume: a session interrupted
+and resumed produces exactly the iterations of the same session run without interruption (the
+core's draws for iteration j come from ``default_rng([seed, j])`` and its state is stored).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from tests.conftest import FINAL, GatedPacer, assert_error, make_settings
+
+
+def _setup(api) -> tuple[dict[str, str], int, int]:
+    _, h = api.therapist()
+    p = api.patient(h)
+    rx = api.prescription(h, p["id"])
+    return h, p["id"], rx["id"]
+
+
+def _summary(session: dict[str, Any]) -> list[tuple]:
+    return [
+        (
+            i["index"],
+            i["phase"],
+            i["performance_index"],
+            i["force_error_rms_n"],
+            i["true_force_error_rms_n"],
+            i["duration_s"],
+        )
+        for i in session["iterations"]
+    ]
+
+
+def test_stop_a_running_session_keeps_its_iterations_and_resume_finishes_it(api) -> None:
+    h, pid, rxid = _setup(api)
+    gate = GatedPacer(allow=2)
+    api.app.state.runner.pacers["fast"] = gate
+    s = api.start_session(h, pid, rxid, iterations=5)
+    assert gate.blocked.wait(30)
+    r = api.client.post(f"/api/v1/sessions/{s['id']}/stop", headers=h)
+    assert r.status_code == 202 and r.json()["stop_requested"] is True
+    gate.release()
+    stopped = api.wait(h, s["id"])
+    assert stopped["status"] == "stopped" and stopped["finished_at"]
+    # the iteration in flight when the stop came completes; nothing after it
+    assert stopped["completed_iterations"] == 3 and [i["index"] for i in stopped["iterations"]] == [1, 2, 3]
+    trs = api.client.get(f"/api/v1/patients/{pid}/trajectories?samples=false", headers=h).json()
+    assert [t["session_id"] for t in trs["items"]] == [s["id"]]  # what it learned so far is kept
+
+    assert_error(api.client.post(f"/api/v1/sessions/{s['id']}/stop", headers=h), 409, error="conflict")
+    r = api.client.post(f"/api/v1/sessions/{s['id']}/resume", headers=h)
+    assert r.status_code == 202, r.text
+    done = api.wait(h, s["id"])
+    assert done["status"] == "completed" and [i["index"] for i in done["iterations"]] == [1, 2, 3, 4, 5]
+    assert_error(api.client.post(f"/api/v1/sessions/{s['id']}/resume", headers=h), 409)
+    actions = [
+        e["action"] for e in api.client.get(f"/api/v1/patients/{pid}/audit", headers=h).json()["items"]
+    ]
+    assert actions[:3] == ["session.resume", "session.stop", "session.create"]
+
+
+def test_stop_a_queued_session_at_once(api) -> None:
+    h, pid, rxid = _setup(api)
+    gate = GatedPacer(allow=0)
+    api.app.state.runner.pacers["fast"] = gate  # one worker: the first session holds it
+    first = api.start_session(h, pid, rxid, iterations=2)
+    assert gate.blocked.wait(30)
+    second = api.start_session(h, pid, rxid, iterations=2)
+    assert api.session(h, second["id"])["status"] == "queued"
+    r = api.client.post(f"/api/v1/sessions/{second['id']}/stop", headers=h)
+    assert r.status_code == 202 and r.json()["status"] == "stopped"
+    gate.release()
+    assert api.wait(h, first["id"])["status"] == "completed"
+    api.app.state.runner.wait_idle()
+    final = api.session(h, second["id"])
+    assert final["status"] == "stopped" and final["iterations"] == []
+    assert api.client.get(f"/api/v1/patients/{pid}/sessions?status=stopped", headers=h).json()["total"] == 1
+
+
+def test_killed_server_restarts_with_completed_iterations_and_resumes_exactly(api, settings) -> None:
+    h, pid, rxid = _setup(api)
+    reference = api.wait(h, api.start_session(h, pid, rxid, iterations=4, seed=99, warm_start=False)["id"])
+    assert reference["status"] == "completed"
+
+    gate = GatedPacer(allow=2)
+    api.app.state.runner.pacers["fast"] = gate
+    s = api.start_session(h, pid, rxid, iterations=4, seed=99, warm_start=False)
+    assert gate.blocked.wait(30)
+    before = api.wait(h, s["id"], until=lambda x: x["completed_iterations"] == 2)
+    assert before["status"] == "running"
+
+    # "Kill": the first app never shuts down; a new process starts on the same database.
+    with TestClient(create_app(settings)) as restarted:
+        r = restarted.get(f"/api/v1/sessions/{s['id']}", headers=h)
+        assert r.status_code == 200
+        after = r.json()
+        assert after["status"] == "interrupted"
+        assert _summary(after) == _summary(before) and len(after["iterations"]) == 2
+
+        r = restarted.post(f"/api/v1/sessions/{s['id']}/resume", headers=h)
+        assert r.status_code == 202, r.text
+        deadline = time.monotonic() + 60
+        while (done := restarted.get(f"/api/v1/sessions/{s['id']}", headers=h).json())["status"] not in FINAL:
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        assert done["status"] == "completed"
+        assert _summary(done) == _summary(reference)  # bit-identical to the uninterrupted run
+
+        # The old process wakes up: it may not write into the session it lost.
+        gate.release()
+        api.app.state.runner.wait_idle(30)
+        final = restarted.get(f"/api/v1/sessions/{s['id']}", headers=h).json()
+        assert final["status"] == "completed" and _summary(final) == _summary(reference)
+        trs = restarted.get(f"/api/v1/patients/{pid}/trajectories?samples=false", headers=h).json()
+        assert sorted(t["session_id"] for t in trs["items"]) == sorted([reference["id"], s["id"]])
+
+
+def test_shutdown_marks_a_running_session_interrupted(api, settings) -> None:
+    h, pid, rxid = _setup(api)
+    with TestClient(
+        create_app(make_settings(settings.database_url, settings.data_dir, shutdown_timeout_s=0.2))
+    ) as c1:
+        gate = GatedPacer(allow=1)
+        c1.app.state.runner.pacers["fast"] = gate
+        r = c1.post(
+            "/api/v1/sessions", json={"patient_id": pid, "prescription_id": rxid, "iterations": 3}, headers=h
+        )
+        sid = r.json()["id"]
+        assert gate.blocked.wait(30)
+    # the lifespan has ended while the runner was inside an iteration
+    s = api.session(h, sid)
+    assert s["status"] == "interrupted" and s["completed_iterations"] == 1
+    gate.release()
+    time.sleep(0.2)
+    assert api.session(h, sid)["status"] == "interrupted"  # the stale runner wrote nothing
+
+
+def test_a_failing_learner_fails_the_session_cleanly(api) -> None:
+    from server.sessions.runner import controller_run
+
+    h, pid, rxid = _setup(api)
+    calls = {"n": 0}
+
+    class Flaky:
+        def __init__(self, inner: Any) -> None:
+            self.inner = inner
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self.inner, name)
+
+        def run_iteration(self) -> dict[str, Any]:
+            calls["n"] += 1
+            if calls["n"] == 2:
+                raise FloatingPointError("diverged")
+            return self.inner.run_iteration()
+
+    api.app.state.runner.run_factory = lambda sc, st: Flaky(controller_run(sc, st))
+    s = api.start_session(h, pid, rxid, iterations=3)
+    failed = api.wait(h, s["id"])
+    assert failed["status"] == "failed" and "FloatingPointError" in failed["error"]
+    assert failed["completed_iterations"] == 1 and len(failed["iterations"]) == 1
+    assert api.client.get(f"/api/v1/patients/{pid}/trajectories", headers=h).json()["total"] == 0
+
+
+def test_runner_publishes_status_and_iterations(api) -> None:
+    h, pid, rxid = _setup(api)
+    events: list[Any] = []
+    lock = threading.Lock()
+
+    def listener(e: Any) -> None:
+        with lock:
+            events.append(e)
+
+    def broken(e: Any) -> None:
+        raise RuntimeError("a listener that fails must not break the session")
+
+    api.app.state.runner.subscribe(broken)
+    unsubscribe = api.app.state.runner.subscribe(listener)
+    s = api.start_session(h, pid, rxid, iterations=3)
+    assert api.wait(h, s["id"])["status"] == "completed"
+    api.app.state.runner.wait_idle()
+    unsubscribe()
+    kinds = [(e.kind, e.status, e.completed) for e in events]
+    assert kinds == [
+        ("status", "running", 0),
+        ("iteration", "running", 1),
+        ("iteration", "running", 2),
+        ("iteration", "running", 3),
+        ("status", "completed", 3),
+    ]
+    rec = events[1].record
+    assert rec["traces"]["x_m"].shape[0] == rec["traces"]["t_s"].shape[0] and events[1].patient_id == pid
+
+
+def test_realtime_pace_takes_wall_time(api) -> None:
+    h, pid, rxid = _setup(api)  # a 1 s movement
+    t0 = time.monotonic()
+    s = api.start_session(h, pid, rxid, iterations=1, pace="realtime")
+    done = api.wait(h, s["id"])
+    assert done["status"] == "completed" and done["pace"] == "realtime"
+    assert time.monotonic() - t0 >= 0.9 * done["iterations"][0]["duration_s"]
+
+
+def test_health_reports_an_unreachable_database(api) -> None:
+    from server.db import Database
+    from server.deps import get_database
+
+    assert api.client.get("/api/v1/health").json()["status"] == "ok"
+    broken = Database.from_url("postgresql+psycopg://nobody@127.0.0.1:1/none")
+    api.app.dependency_overrides[get_database] = lambda: broken
+    try:
+        r = api.client.get("/api/v1/health")
+        body = assert_error(r, 503, error="service_unavailable")
+        assert body["database"] == "unreachable"
+    finally:
+        api.app.dependency_overrides.clear()
+        broken.dispose()
+
+
+@pytest.mark.parametrize("method", ["paper-ilc", "p2p-ilc", "fixed-impedance", "best", "paper-dmp"])
+def test_every_method_runs_through_the_api(api, method) -> None:
+    h, pid, rxid = _setup(api)
+    if method == "paper-dmp":
+        api.record(h, pid, count=2)
+    s = api.start_session(h, pid, rxid, method=method, iterations=2)
+    done = api.wait(h, s["id"])
+    assert done["status"] == "completed", done["error"]
+    assert done["method"] == method and len(done["iterations"]) == 2
