@@ -8,6 +8,7 @@ variable                   meaning                                              
 ``PHRI_DATA_DIR``          where the SQLite file and the generated secret key live     ``./data``
 ``PHRI_HOST``              address ``phri serve`` binds                                ``127.0.0.1``
 ``PHRI_PORT``              port ``phri serve`` binds                                   ``8000``
+``PHRI_VISER_HOST``        address the viser 3D view binds (no auth: keep loopback)    ``127.0.0.1``
 ``PHRI_VISER_PORT``        port of the viser 3D view (started by the live domain)      ``8080``
 ``PHRI_SECRET_KEY``        signs bearer tokens; generated once into                    generated
                            ``DATA_DIR/secret_key`` when unset
@@ -40,6 +41,9 @@ class Settings(BaseSettings):
     data_dir: Path = Field(default=Path("./data"), description="Directory for the SQLite file and secrets.")
     host: str = Field(default="127.0.0.1", description="Address `phri serve` binds.")
     port: int = Field(default=8000, ge=0, le=65535, description="Port `phri serve` binds.")
+    viser_host: str = Field(
+        default="127.0.0.1", description="Address the viser 3D view binds (it has no authentication)."
+    )
     viser_port: int = Field(default=8080, ge=0, le=65535, description="Port of the viser 3D view.")
     secret_key: SecretStr | None = Field(
         default=None, description="Key that signs bearer tokens; generated into data_dir when unset."

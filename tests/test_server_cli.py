@@ -1,0 +1,179 @@
+"""The ``phri`` command: lazy imports, ``create-user`` from stdin, ``db``, and ``serve --demo`` for real."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import PASSWORD
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _env(db_url: str, data_dir: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PHRI_")}
+    env.update(
+        PYTHONPATH=str(ROOT),
+        PHRI_DATABASE_URL=db_url,
+        PHRI_DATA_DIR=str(data_dir),
+        PHRI_SECRET_KEY="cli-test-key",
+        PHRI_ARGON2_TIME_COST="1",
+        PHRI_ARGON2_MEMORY_KIB="8",
+        PHRI_ARGON2_PARALLELISM="1",
+    )
+    return env
+
+
+def _phri(
+    args: list[str], env: dict[str, str], stdin: str = "", timeout: float = 60
+) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "server.cli", *args],
+        input=stdin,
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+        timeout=timeout,
+    )
+
+
+def test_cli_imports_lazily() -> None:
+    code = (
+        "import sys, server.cli as c; c.build_parser();"
+        "heavy = [m for m in ('fastapi', 'sqlalchemy', 'numpy', 'uvicorn', 'pydantic', 'argon2') if m in sys.modules];"
+        "print(heavy)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        check=True,
+    )
+    assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_help_lists_the_commands(capsys) -> None:
+    from server.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    for cmd in ("serve", "db", "create-user"):
+        assert cmd in out
+
+
+def test_create_user_reads_the_password_from_stdin(db_url, tmp_path, client) -> None:
+    env = _env(db_url, tmp_path)
+    r = _phri(["create-user", "Greta", "--role", "therapist"], env, stdin=PASSWORD + "\n")
+    assert r.returncode == 0, r.stderr
+    assert "created therapist 'greta'" in r.stdout and PASSWORD not in r.stdout + r.stderr
+    login = client.post("/api/v1/auth/login", json={"username": "greta", "password": PASSWORD})
+    assert login.status_code == 200, login.text
+
+    again = _phri(["create-user", "greta", "--role", "admin"], env, stdin=PASSWORD + "\n")
+    assert again.returncode == 1 and "taken" in again.stderr
+    short = _phri(["create-user", "hans", "--role", "admin"], env, stdin="short\n")
+    assert short.returncode == 2 and "at least 8" in short.stderr
+    bad = _phri(["create-user", "x", "--role", "admin"], env, stdin=PASSWORD + "\n")
+    assert bad.returncode == 2 and "username" in bad.stderr
+    role = _phri(["create-user", "ivan", "--role", "root"], env, stdin=PASSWORD + "\n")
+    assert role.returncode == 2
+
+
+def test_db_commands(empty_database_url, tmp_path) -> None:
+    env = _env(empty_database_url, tmp_path)
+    r = _phri(["db", "current"], env)
+    assert r.returncode == 3 and "revision None" in r.stdout
+    r = _phri(["db", "upgrade"], env)
+    assert r.returncode == 0, r.stderr
+    r = _phri(["db", "current"], env)
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = _phri(["db", "downgrade", "base"], env)
+    assert r.returncode == 0 and "revision None" in r.stdout
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _get(url: str, headers: dict[str, str] | None = None) -> tuple[int, dict]:
+    req = urllib.request.Request(url, headers=headers or {})
+    with urllib.request.urlopen(req, timeout=5) as resp:
+        return resp.status, json.loads(resp.read())
+
+
+def test_serve_demo_prints_where_to_log_in_and_stops_cleanly(db_url, tmp_path) -> None:
+    port = _free_port()
+    env = _env(db_url, tmp_path)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "serve",
+            "--demo",
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+        cwd=ROOT,
+    )
+    lines: list[str] = []
+    try:
+        assert proc.stdout is not None
+        while not any("Log in at" in line for line in lines):
+            line = proc.stdout.readline()
+            assert line, "phri serve exited: " + "".join(lines)
+            lines.append(line)
+        out = "".join(lines)
+        m = re.search(r"username: (\S+)\s+password: (\S+)", out)
+        assert m, out
+        assert f"http://127.0.0.1:{port}/" in out and "DEMO-01" in out
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                status, body = _get(f"http://127.0.0.1:{port}/api/v1/health")
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "the server did not come up"
+                time.sleep(0.1)
+        assert status == 200 and body["database"] == "ok"
+        req = urllib.request.Request(
+            f"http://127.0.0.1:{port}/api/v1/auth/login",
+            method="POST",
+            data=json.dumps({"username": m[1], "password": m[2]}).encode(),
+            headers={"Content-Type": "application/json"},
+        )
+        with urllib.request.urlopen(req, timeout=5) as resp:
+            token = json.loads(resp.read())["access_token"]
+        _, patients = _get(f"http://127.0.0.1:{port}/api/v1/patients", {"Authorization": f"Bearer {token}"})
+        assert patients["total"] == 3
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            code = proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise
+    assert code == 0
