@@ -1,0 +1,626 @@
+"""Learners behind one interface (DESIGN.md §4).
+
+A learner is three pure functions over a JSON state (optax style: ``init -> state``,
+``update(state, ...) -> state``; nothing is changed in place):
+
+- ``init(task, options) -> state``
+- ``plan(task, state) -> Plan``: the reference for the next iteration (a JSON plan, see
+  :mod:`controller.plans`), whether the prescribed force is on, and the parameters to report;
+- ``update(task, state, meas) -> state``: learn from what the iteration measured.
+
+A learner sees only what a real robot measures — the handle position and the force sensor
+(:class:`Measurement`) — and what the clinic knows (:class:`Task`: start, goal, nominal
+duration, the prescription, the demonstrations). Never the patient's stiffness or path.
+
+Methods (contract): ``paper-ilc``, ``paper-dmp``, ``p2p-ilc``, ``fixed-impedance``, ``best``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import scipy.optimize
+from numpy.typing import NDArray
+
+from controller import dmp as dmp_mod
+from controller import plans
+from controller.adam import AdamConfig, AdamState, adam_init, adam_step
+from controller.errors import InputError, UnknownMethodError
+from controller.forces import Prescription
+from controller.minjerk import minimum_jerk
+from controller.rls import RLSState, poly_features, poly_gradient, rls_init, rls_update
+
+__all__ = ["Task", "Measurement", "Plan", "Learner", "LEARNERS", "get_learner", "performance_index"]
+
+
+@dataclass(frozen=True)
+class Task:
+    """What the clinic knows about the movement (never the patient's hidden parameters)."""
+
+    dims: int
+    start: NDArray[np.float64]
+    goal: NDArray[np.float64]
+    duration_s: float  # nominal movement duration the therapist asks for [s]
+    iteration_s: float  # nominal iteration window [s]
+    control_hz: float
+    mass_kg: float
+    prescription: Prescription
+    demonstrations: tuple = ()  # ((t (n,), x (n, dims)), ...)
+
+    def grid(self, duration: float | None = None) -> NDArray[np.float64]:
+        T = self.iteration_s if duration is None else duration
+        return np.arange(0.0, T + 0.5 / self.control_hz, 1.0 / self.control_hz)
+
+    def desired_force(self, t, x_r, v_r, prescribed: bool) -> NDArray[np.float64]:
+        if not prescribed:
+            return np.zeros_like(x_r)
+        return self.prescription.evaluate(t, x_r, v_r, self.start, self.goal)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One iteration as the robot measured it; all (n_steps, n_dims) but ``t`` (n_steps,)."""
+
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    f_h: NDArray[np.float64]
+    f_d: NDArray[np.float64]
+    x_r: NDArray[np.float64]
+    prescribed: bool
+    stopped: bool = False
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+
+@dataclass(frozen=True)
+class Plan:
+    plan: dict[str, Any]
+    prescribed: bool
+    phase: str
+    parameters: dict[str, Any] = field(default_factory=dict)
+
+
+def performance_index(t: NDArray[np.float64], f_e: NDArray[np.float64], weight: float = 1.0) -> float:
+    """``int_0^T || weight * f_e || dt`` (ilc Eq. (21) with weight m; dmp Eq. (18) with 1)."""
+    return float(np.trapezoid(np.linalg.norm(weight * f_e, axis=1), t))
+
+
+class Learner(Protocol):
+    method: str
+
+    def init(self, task: Task, options: dict[str, Any]) -> dict[str, Any]: ...
+
+    def plan(self, task: Task, state: dict[str, Any]) -> Plan: ...
+
+    def update(self, task: Task, state: dict[str, Any], meas: Measurement) -> dict[str, Any]: ...
+
+
+def _opt(options: dict[str, Any], key: str, default: Any, *, lo: float | None = None, hi: float | None = None) -> Any:
+    v = options.get(key, default)
+    if isinstance(default, bool):
+        if not isinstance(v, bool):
+            raise InputError(f"learner.options.{key}", "must be true or false")
+        return v
+    if isinstance(default, (int, float)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise InputError(f"learner.options.{key}", f"must be a number, got {v!r}")
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            raise InputError(f"learner.options.{key}", f"must be in [{lo}, {hi}], got {v}")
+        return type(default)(v) if isinstance(default, int) and float(v).is_integer() else float(v)
+    return v
+
+
+def _known_options(options: dict[str, Any], allowed: set[str], method: str) -> None:
+    if not isinstance(options, dict):
+        raise InputError("learner.options", "must be an object")
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        raise InputError(f"learner.options.{unknown[0]}", f"is not an option of {method}; options: {sorted(allowed)}")
+
+
+def _demo_dmp(task: Task, n_basis: int, alpha: float, beta: float, c: float) -> dmp_mod.DMPModel:
+    if not task.demonstrations:
+        raise InputError("demonstrations", "this method needs at least one demonstration")
+    ts = [d[0] for d in task.demonstrations]
+    xs = [d[1] for d in task.demonstrations]
+    return dmp_mod.fit(ts, xs, n_basis=n_basis, alpha=alpha, beta=beta, c=c)
+
+
+def _prior_path(task: Task, t: NDArray[np.float64]) -> NDArray[np.float64]:
+    return minimum_jerk(t, task.start, task.goal, task.duration_s)
+
+
+# ---------------------------------------------------------------------------------------------
+# paper-ilc: ilc-prescribed-force, Section III-B, Steps 1-2
+
+
+class PaperILC:
+    """ilc-prescribed-force: RLS (Eqs. (24)–(26)) + Adam (Eqs. (28)–(32)) on a scalar per axis.
+
+    Step 1 (``step1_iterations``, f_d = 0) learns the movement duration ``eta`` of the
+    minimum-jerk reference (Eq. (44)); step 2 learns the gain ``mu`` of
+    ``x_r = mu f_d + x_h(t, eta_h^)`` (Eq. (36)).
+
+    Minimal documented fixes (the text as printed does not run):
+
+    - **Step 2 cannot start at eta_0 = 0** — the regressor there is ``[1, 0, 0]``, so the slope
+      is never estimated and the gradient stays 0. The first two trials of each step are
+      *probes* ``eta_j +- probe`` (in scaled units), which gives the quadratic RLS model the
+      three distinct points it needs.
+    - **Step 2's parameter scale**: ``upsilon = 0.2`` is 20x the size of ``mu_h = -1/k_h``
+      (-0.01 m/N for 100 N/m). ``mu`` is learned in units of ``gain_scale`` (1 cm/N), so the
+      printed Adam step applies.
+    - **Step 1's forgetting** ``eps = 0.1`` keeps barely one iteration of memory and oscillates
+      about ``eta_h``; the estimate reported after step 1 is the minimiser of the fitted
+      quadratic over the trials seen (``argmin chi^T sigma``), which is what the RLS model is for.
+    """
+
+    method = "paper-ilc"
+    OPTIONS = {"step1_iterations", "eta0", "mu0", "forgetting", "lr", "p_omega", "p_rho", "gamma",
+               "gain_scale", "probe", "p0", "skip_step1", "eta_h"}
+
+    def init(self, task: Task, options: dict[str, Any]) -> dict[str, Any]:
+        _known_options(options, self.OPTIONS, self.method)
+        if task.dims != 1:
+            raise InputError("dims", "paper-ilc is the paper's 1-D method (ilc-prescribed-force §IV); use best in 2-D")
+        return {
+            "method": self.method,
+            "step": 2 if _opt(options, "skip_step1", False) else 1,
+            "j": 0,
+            "step1_iterations": int(_opt(options, "step1_iterations", 12, lo=1, hi=100)),
+            "eta": float(_opt(options, "eta0", 1.5, lo=0.2, hi=30)),
+            "eta_h": float(_opt(options, "eta_h", task.duration_s, lo=0.2, hi=30)),
+            "mu": float(_opt(options, "mu0", 0.0, lo=-1, hi=1)),
+            "forgetting": float(_opt(options, "forgetting", 0.1, lo=1e-3, hi=1)),
+            "adam": {"lr": _opt(options, "lr", 0.2, lo=1e-6, hi=10), "p_omega": _opt(options, "p_omega", 0.3, lo=0, hi=0.999),
+                     "p_rho": _opt(options, "p_rho", 0.3, lo=0, hi=0.999), "gamma": _opt(options, "gamma", 0.1, lo=1e-9, hi=10)},
+            "gain_scale": float(_opt(options, "gain_scale", 0.01, lo=1e-6, hi=1)),
+            "probe": float(_opt(options, "probe", 0.1, lo=0, hi=1)),
+            "p0": float(_opt(options, "p0", 1e4, lo=1, hi=1e12)),
+            "rls": None, "opt": None, "trials": [],
+            "history": [],
+        }
+
+    def _variable(self, state) -> float:
+        """The variable being learned, in its optimisation units."""
+        return state["eta"] if state["step"] == 1 else state["mu"] / state["gain_scale"]
+
+    def _trial(self, state) -> float:
+        """The value tried this iteration: the iterate, or a probe about it for the first two trials."""
+        v = self._variable(state)
+        k = state["j"]
+        probe = state["probe"] if state["step"] == 1 else state["probe"] * 10
+        if k == 0:
+            return v
+        if k == 1 and len(state["trials"]) == 1:
+            return v + probe
+        return v
+
+    def plan(self, task: Task, state: dict[str, Any]) -> Plan:
+        trial = self._trial(state)
+        if state["step"] == 1:
+            p = {"kind": "minimum_jerk", "start": task.start.tolist(), "goal": task.goal.tolist(), "duration_s": trial}
+            return Plan(p, False, "identification", {"eta": trial, "duration_s": trial, "step": 1})
+        mu = trial * state["gain_scale"]
+        p = {"kind": "ilc_gain", "base": {"kind": "minimum_jerk", "start": task.start.tolist(),
+             "goal": task.goal.tolist(), "duration_s": state["eta_h"]}, "gain": mu}
+        return Plan(p, True, "learning", {"mu": mu, "gain_m_per_n": mu, "eta_h": state["eta_h"], "step": 2,
+                                          "stiffness_n_per_m": (-1.0 / mu) if mu < 0 else None})
+
+    def update(self, task: Task, state: dict[str, Any], meas: Measurement) -> dict[str, Any]:
+        state = dict(state)
+        trial = self._trial(state)
+        f_e = meas.f_h - meas.f_d
+        H = performance_index(meas.t, f_e, task.mass_kg)  # H(eta_j) = int ||m f_e|| dt  (21)
+        chi = poly_features(np.array([trial]), 2)  # chi = [1, eta, eta^2]  (40)
+        rls = rls_init(3, p0=state["p0"]) if state["rls"] is None else RLSState(np.array(state["rls"][0]), np.array(state["rls"][1]))
+        rls = rls_update(rls, chi, H, state["forgetting"])  # (25)-(26)
+        grad = poly_gradient(rls.theta, np.array([trial]), 2)  # sigma_1 + 2 sigma_2 eta  (42)
+        a = state["adam"]
+        cfg = AdamConfig(a["lr"], a["p_omega"], a["p_rho"], a["gamma"])
+        opt = adam_init(1) if state["opt"] is None else AdamState(state["opt"][0], np.array(state["opt"][1]), state["opt"][2])
+        new, opt = adam_step(opt, np.array([self._variable(state)]), grad, cfg)  # (28)-(32)
+        trials = state["trials"] + [[trial, H]]
+        lo, hi = (0.2, 30.0) if state["step"] == 1 else (-1.0 / state["gain_scale"], 0.0 if task.prescription.sign != 0 else 1.0)
+        value = float(np.clip(new[0], lo, hi))
+        state["history"] = state["history"] + [{"step": state["step"], "trial": trial, "H": H, "grad": float(grad[0])}]
+        state["j"] += 1
+        state["rls"] = [rls.theta.tolist(), rls.P.tolist()]
+        state["opt"] = [opt.j, opt.omega.tolist(), opt.rho]
+        state["trials"] = trials
+        if state["step"] == 1:
+            state["eta"] = value
+            if state["j"] >= state["step1_iterations"]:
+                state["eta_h"] = self._estimate(trials, rls, lo, hi, value)
+                state.update(step=2, j=0, rls=None, opt=None, trials=[])
+        else:
+            state["mu"] = value * state["gain_scale"]
+        return state
+
+    @staticmethod
+    def _estimate(trials, rls: RLSState, lo: float, hi: float, last: float) -> float:
+        """eta_h^ at the end of step 1: the minimiser of the fitted quadratic when it is convex
+        and inside the trials' range, else the last iterate (Eq. (33))."""
+        s0, s1, s2 = rls.theta
+        xs = [tr[0] for tr in trials]
+        if s2 > 0:
+            v = -s1 / (2 * s2)
+            if min(xs) <= v <= max(xs):
+                return float(np.clip(v, lo, hi))
+        return float(last)
+
+
+# ---------------------------------------------------------------------------------------------
+# paper-dmp: dmp-trajectory-learning Algorithm 1
+
+
+class PaperDMP:
+    """dmp-trajectory-learning Algorithm 1: DMP fit, then RLS (Eqs. (24)–(27)) + Adam (Eqs. (30)–(34)).
+
+    One DMP and one estimator per axis ("introducing DMPs to each dimension"); the axis's index is
+    ``g_d = int |f_e,d| dt`` (Eq. (18)). Fixes to the printed text, each minimal:
+
+    - the second-moment decay is printed as 4.7 / 8.5 / 6.68, which cannot be a decay rate; a
+      value >= 1 is read as the decimal point lost in print (4.7 -> 0.47);
+    - the bias correction uses the power ``j`` (Kingma & Ba), lost in Eqs. (32)–(33);
+    - the printed "alpha, beta" of the learning stage are taken as the Adam step ``kappa_xi``
+      and the RLS forgetting factor ``varsigma`` (the DMP's own alpha, beta are given earlier).
+    """
+
+    method = "paper-dmp"
+    OPTIONS = {"n_basis", "alpha", "beta", "c", "order", "lr", "p_eps", "p_lambda", "eta", "forgetting", "p0"}
+
+    def init(self, task: Task, options: dict[str, Any]) -> dict[str, Any]:
+        _known_options(options, self.OPTIONS, self.method)
+        model = _demo_dmp(task, int(_opt(options, "n_basis", 10, lo=2, hi=100)), _opt(options, "alpha", 5.66, lo=1e-3),
+                          _opt(options, "beta", 6.55, lo=1e-3), _opt(options, "c", 4.94, lo=1e-3))
+        p_lambda = float(_opt(options, "p_lambda", 4.7, lo=0, hi=100))
+        if p_lambda >= 1.0:
+            p_lambda = p_lambda / 10 ** math.ceil(math.log10(p_lambda + 1e-12) + 1e-12)
+        return {
+            "method": self.method, "j": 0, "model": model.to_dict(),
+            "order": int(_opt(options, "order", 2, lo=1, hi=4)),
+            "adam": {"lr": _opt(options, "lr", 0.74, lo=1e-6, hi=100), "p_omega": _opt(options, "p_eps", 0.7, lo=0, hi=0.999),
+                     "p_rho": p_lambda, "gamma": _opt(options, "eta", 1e-3, lo=1e-12, hi=10)},
+            "forgetting": float(_opt(options, "forgetting", 0.74, lo=1e-3, hi=1)),
+            "p0": float(_opt(options, "p0", 1e3, lo=1, hi=1e12)),
+            "rls": None, "opt": None, "history": [],
+        }
+
+    def plan(self, task: Task, state: dict[str, Any]) -> Plan:
+        model = dmp_mod.DMPModel.from_dict(state["model"])
+        return Plan({"kind": "dmp", "model": state["model"]}, True, "learning",
+                    {"weights": model.weights.tolist(), "tau": model.tau})
+
+    def update(self, task: Task, state: dict[str, Any], meas: Measurement) -> dict[str, Any]:
+        state = dict(state)
+        model = dmp_mod.DMPModel.from_dict(state["model"])
+        f_e = meas.f_h - meas.f_d
+        order = state["order"]
+        a = state["adam"]
+        cfg = AdamConfig(a["lr"], a["p_omega"], a["p_rho"], a["gamma"])
+        new_w = model.weights.copy()
+        rls_states, opt_states, gs = [], [], []
+        for d in range(model.n_dims):
+            g = float(np.trapezoid(np.abs(f_e[:, d]), meas.t))  # g(xi_j) = int ||f_e|| dt  (18)
+            xi = model.weights[d]
+            phi = poly_features(xi, order)  # (25)
+            if state["rls"] is None:
+                rls = rls_init(phi.shape[0], p0=state["p0"])
+            else:
+                rls = RLSState(np.array(state["rls"][d][0]), np.array(state["rls"][d][1]))
+            rls = rls_update(rls, phi, g, state["forgetting"])  # (26)-(27)
+            grad = poly_gradient(rls.theta, xi, order)  # (29)
+            opt = adam_init(xi.shape[0]) if state["opt"] is None else AdamState(
+                state["opt"][d][0], np.array(state["opt"][d][1]), state["opt"][d][2])
+            new_w[d], opt = adam_step(opt, xi, grad, cfg)  # (30)-(34)
+            rls_states.append([rls.theta.tolist(), rls.P.tolist()])
+            opt_states.append([opt.j, opt.omega.tolist(), opt.rho])
+            gs.append(g)
+        state.update(model=model.with_weights(new_w).to_dict(), rls=rls_states, opt=opt_states, j=state["j"] + 1,
+                     history=state["history"] + [{"g": gs}])
+        return state
+
+
+# ---------------------------------------------------------------------------------------------
+# p2p-ilc and fixed-impedance baselines
+
+
+class P2PILC:
+    """Point-to-point ILC: ``x_r,j(t) = x_r,j-1(t) + gamma f_e,j-1(t)`` (ilc Eq. (45), dmp Eq. (38)).
+
+    Time-indexed on the previous iteration's samples (held past their end when an iteration runs
+    longer). ``gamma`` [m/N] defaults to 0.004 (the papers' 0.5 and 4.3 are in the robots' own
+    units; with ``gamma k_h >= 2`` the update diverges).
+    """
+
+    method = "p2p-ilc"
+    OPTIONS = {"gamma", "initial"}
+
+    def init(self, task: Task, options: dict[str, Any]) -> dict[str, Any]:
+        _known_options(options, self.OPTIONS, self.method)
+        initial = options.get("initial", "demonstrations" if task.demonstrations else "minimum_jerk")
+        t = task.grid()
+        if initial == "demonstrations":
+            model = _demo_dmp(task, 30, 25.0, 6.25, 4.94)
+            x = dmp_mod.rollout(model, t)
+        elif initial == "minimum_jerk":
+            x = _prior_path(task, t)
+        else:
+            raise InputError("learner.options.initial", "must be 'demonstrations' or 'minimum_jerk'")
+        return {"method": self.method, "gamma": float(_opt(options, "gamma", 0.004, lo=0, hi=1)),
+                "t": t.tolist(), "x": x.tolist(), "j": 0}
+
+    def plan(self, task: Task, state: dict[str, Any]) -> Plan:
+        return Plan({"kind": "table", "t": state["t"], "x": state["x"]}, True, "learning", {"gamma": state["gamma"]})
+
+    def update(self, task: Task, state: dict[str, Any], meas: Measurement) -> dict[str, Any]:
+        t_prev = np.asarray(state["t"])
+        x_prev = np.asarray(state["x"])
+        t = task.grid()
+        n = t.shape[0]
+        x_old = x_prev[np.minimum(np.arange(n), x_prev.shape[0] - 1)]
+        f_e = meas.f_h - meas.f_d
+        f_e = f_e[np.minimum(np.arange(n), f_e.shape[0] - 1)]
+        x_new = x_old + state["gamma"] * f_e  # x_r,j = x_r,j-1 + gamma f_e  (45)
+        _ = t_prev
+        return {**state, "t": t.tolist(), "x": x_new.tolist(), "j": state["j"] + 1}
+
+
+class FixedImpedance:
+    """Impedance control with a fixed reference (ilc-prescribed-force §V-C): ``x_r = x_h^``.
+
+    The reference is the DMP of the demonstrations, or the nominal minimum-jerk reach; the
+    prescribed force enters only as the feedforward ``-f_d`` of Eq. (11). Nothing is learned.
+    """
+
+    method = "fixed-impedance"
+    OPTIONS = {"duration_s"}
+
+    def init(self, task: Task, options: dict[str, Any]) -> dict[str, Any]:
+        _known_options(options, self.OPTIONS, self.method)
+        if task.demonstrations:
+            plan = {"kind": "dmp", "model": _demo_dmp(task, 30, 25.0, 6.25, 4.94).to_dict()}
+        else:
+            plan = {"kind": "minimum_jerk", "start": task.start.tolist(), "goal": task.goal.tolist(),
+                    "duration_s": float(_opt(options, "duration_s", task.duration_s, lo=0.2, hi=30))}
+        return {"method": self.method, "plan": plan, "j": 0}
+
+    def plan(self, task: Task, state: dict[str, Any]) -> Plan:
+        return Plan(state["plan"], True, "fixed", {})
+
+    def update(self, task: Task, state: dict[str, Any], meas: Measurement) -> dict[str, Any]:
+        return {**state, "j": state["j"] + 1}
+
+
+# ---------------------------------------------------------------------------------------------
+# best: the project's own learner
+
+
+def _bin_average(t: NDArray[np.float64], arrays: list[NDArray[np.float64]], n_bins: int):
+    """Average samples into ``n_bins`` equal time bins (an anti-aliased decimation)."""
+    edges = np.linspace(t[0], t[-1] + 1e-12, n_bins + 1)
+    idx = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, n_bins - 1)
+    counts = np.bincount(idx, minlength=n_bins).astype(float)
+    keep = counts > 0
+    out = []
+    for a in [t[:, None], *arrays]:
+        sums = np.stack([np.bincount(idx, weights=a[:, d], minlength=n_bins) for d in range(a.shape[1])], axis=1)
+        out.append((sums[keep] / counts[keep, None]))
+    return out[0][:, 0], out[1:], counts[keep]
+
+
+def _gauss_basis(phase: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    """Smooth phase basis for the correction of the intended path, zero at phase 0 (n_steps, n)."""
+    if n == 0:
+        return np.zeros((phase.shape[0], 0))
+    centres = np.linspace(0.0, 1.0, n)
+    width = 1.0 / max(n - 1, 1)
+    ph = np.clip(phase, 0.0, 1.0)[:, None]
+    g = np.exp(-0.5 * ((ph - centres) / width) ** 2)
+    return g * (1.0 - np.exp(-((ph / (0.5 * width)) ** 2)))  # the hand starts where it starts
+
+
+def _sym_from(v: NDArray[np.float64], dims: int) -> NDArray[np.float64]:
+    if dims == 1:
+        return np.array([[v[0]]])
+    return np.array([[v[0], v[1]], [v[1], v[2]]])
+
+
+class Best:
+    """The product's learner: identify the arm, then invert it — in the phase domain.
+
+    The structure the papers leave unused: the impedance loop tracks its reference to within
+    ``f_e / (m k_d)`` (Eq. (15)), so ``f_h ~= -K_h (x - x_h)`` with ``x`` the measured handle.
+    Each iteration therefore gives thousands of linear equations in the unknown stiffness and
+    the unknown intended path. With the intended path written as a prior plus a smooth
+    phase-indexed correction, ``x_h(phi) = p(phi; eta) + B(phi) c``,
+
+        f_h(t) = -K_h (x(t) - p(phi; eta)) + B(phi) (K_h c),      phi = t / T_j,
+
+    is linear in ``K_h`` and ``zeta = K_h c``, and ``eta`` (the minimum-jerk duration, when there
+    is no demonstration) is a one-dimensional search. Every iteration so far enters one
+    weighted least-squares problem (bin-averaged, so the 0.5 N sensor noise averages out), with a
+    weak prior ``K_0`` that only matters until the data identify ``K_h``. The next reference
+    solves ``x_r = x_h^ - K_h^-1 f_d(x_r)`` (Eq. (17)) by fixed-point iteration.
+
+    Phase indexing (``phi = t / T_j``) aligns iterations of different speeds when learning; when
+    ``phase_tracking`` is on, the reference is also re-timed *during* the movement from the
+    measured handle force (see :mod:`controller.session`), so a patient who moves faster or slower
+    this time is still given the prescribed force.
+
+    Iteration 1 is force-free identification (``f_d = 0``) unless a warm start already
+    knows the arm (ilc-prescribed-force Remark 5).
+    """
+
+    method = "best"
+    OPTIONS = {"n_basis", "stiffness_prior", "prior_weight", "eta0", "identification", "n_bins",
+               "phase_tracking", "tracking_gain"}
+
+    def init(self, task: Task, options: dict[str, Any]) -> dict[str, Any]:
+        _known_options(options, self.OPTIONS, self.method)
+        has_demos = bool(task.demonstrations)
+        state: dict[str, Any] = {
+            "method": self.method, "j": 0,
+            "n_basis": int(_opt(options, "n_basis", 20 if has_demos else 0, lo=0, hi=60)),
+            "K0": float(_opt(options, "stiffness_prior", 200.0, lo=5, hi=5000)),
+            "prior_weight": float(_opt(options, "prior_weight", 1e-8, lo=0, hi=1e6)),
+            "identification": bool(_opt(options, "identification", True)),
+            "n_bins": int(_opt(options, "n_bins", 400, lo=20, hi=5000)),
+            "phase_tracking": bool(_opt(options, "phase_tracking", True)),
+            "tracking_gain": float(_opt(options, "tracking_gain", 1.0, lo=0, hi=10)),
+            "data": [],
+            "K": None, "zeta": None,
+            "eta": float(_opt(options, "eta0", task.duration_s, lo=0.2, hi=30)),
+        }
+        if has_demos:
+            state["prior"] = {"kind": "dmp", "model": _demo_dmp(task, 30, 25.0, 6.25, 4.94).to_dict()}
+        else:
+            state["prior"] = None
+        return state
+
+    # -- the model ---------------------------------------------------------------------------
+
+    def _prior(self, task: Task, state, phase: NDArray[np.float64], eta: float | None = None) -> NDArray[np.float64]:
+        t = phase * task.iteration_s
+        if state["prior"] is None:
+            return minimum_jerk(t, task.start, task.goal, state["eta"] if eta is None else eta)
+        return plans.evaluate(state["prior"], t)[0]
+
+    def _solve(self, task: Task, state, eta: float | None = None):
+        """Weighted LS for (K, zeta) over every stored iteration; returns (K, zeta, residual)."""
+        dims, nb = task.dims, state["n_basis"]
+        nk = 1 if dims == 1 else 3
+        rows, rhs, weights = [], [], []
+        for it in state["data"]:
+            phase = np.asarray(it["phase"])
+            x = np.asarray(it["x"])
+            f = np.asarray(it["f"])
+            w = np.asarray(it["w"])
+            d = x - self._prior(task, state, phase, eta)
+            B = _gauss_basis(phase, nb)
+            n = phase.shape[0]
+            for a in range(dims):
+                row = np.zeros((n, nk + dims * nb))
+                if dims == 1:
+                    row[:, 0] = -d[:, 0]
+                else:  # f_a = -sum_b K_ab d_b with K = [[k0, k1], [k1, k2]]
+                    if a == 0:
+                        row[:, 0], row[:, 1] = -d[:, 0], -d[:, 1]
+                    else:
+                        row[:, 1], row[:, 2] = -d[:, 0], -d[:, 1]
+                row[:, nk + a * nb : nk + (a + 1) * nb] = B
+                rows.append(row)
+                rhs.append(f[:, a])
+                weights.append(w)
+        A = np.concatenate(rows)
+        y = np.concatenate(rhs)
+        w = np.concatenate(weights)
+        # weak prior on K around K0 (matters only while the data cannot identify K)
+        k0 = np.array([state["K0"]] if dims == 1 else [state["K0"], 0.0, state["K0"]])
+        lam = state["prior_weight"] * w.sum()
+        reg = np.zeros(A.shape[1])
+        reg[:nk] = lam
+        AtA = (A * w[:, None]).T @ A + np.diag(reg) + 1e-9 * np.eye(A.shape[1])
+        Aty = (A * w[:, None]).T @ y
+        Aty[:nk] += lam * k0
+        theta = np.linalg.solve(AtA, Aty)
+        resid = float(np.sum(w * (A @ theta - y) ** 2) + np.sum(reg[:nk] * (theta[:nk] - k0) ** 2))
+        return _sym_from(theta[:nk], dims), theta[nk:], resid
+
+    def _fit(self, task: Task, state) -> dict[str, Any]:
+        state = dict(state)
+        if state["prior"] is None and state["data"]:
+            # eta: a bounded 1-D search around the current estimate (profile least squares)
+            # the profile residual is not unimodal far from the optimum: grid first, then Brent
+            lo, hi = max(0.2, 0.4 * state["eta"]), min(30.0, 2.5 * state["eta"])
+            grid = np.geomspace(lo, hi, 41)
+            cost = [self._solve(task, state, e)[2] for e in grid]
+            k = int(np.argmin(cost))
+            res = scipy.optimize.minimize_scalar(
+                lambda e: self._solve(task, state, e)[2],
+                bounds=(grid[max(k - 1, 0)], grid[min(k + 1, grid.shape[0] - 1)]), method="bounded",
+                options={"xatol": 1e-6},
+            )
+            best_eta, best_cost = (float(res.x), float(res.fun)) if res.fun <= cost[k] else (float(grid[k]), cost[k])
+            # Move eta only when the data say so: a likelihood-ratio test against the current
+            # estimate (the residual is a weighted mean square; n_eff bins, noise from the fit).
+            current = self._solve(task, state, state["eta"])[2]
+            n_eff = sum(len(it["phase"]) for it in state["data"]) * task.dims
+            sigma2 = max(best_cost, 1e-12)
+            if current - best_cost > 10.0 * sigma2 * 2 / n_eff:
+                state["eta"] = best_eta
+        K, zeta, _ = self._solve(task, state)
+        w_min = np.linalg.eigvalsh(K).min()
+        if w_min < 5.0:  # not identified or implausible: keep the prior stiffness
+            K = np.eye(task.dims) * state["K0"]
+        state["K"] = K.tolist()
+        state["zeta"] = zeta.tolist()
+        return state
+
+    def intended(self, task: Task, state, phase: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The estimated intended path x_h^(phi) [m], (n, dims)."""
+        x = self._prior(task, state, phase)
+        nb = state["n_basis"]
+        if state["zeta"] is None or nb == 0:
+            return x
+        K = np.asarray(state["K"])
+        zeta = np.asarray(state["zeta"]).reshape(task.dims, nb)
+        c = np.linalg.solve(K, zeta)  # zeta = K c, per basis coefficient
+        return x + _gauss_basis(phase, nb) @ c.T
+
+    # -- the interface -----------------------------------------------------------------------
+
+    def _identifying(self, state) -> bool:
+        return state["identification"] and state["K"] is None and state["j"] == 0
+
+    def plan(self, task: Task, state: dict[str, Any]) -> Plan:
+        n = 1001
+        phase = np.linspace(0.0, 1.0, n)
+        t = phase * task.iteration_s
+        xh = self.intended(task, state, phase)
+        ident = self._identifying(state)
+        K = np.asarray(state["K"]) if state["K"] is not None else np.eye(task.dims) * state["K0"]
+        Kinv = np.linalg.inv(K)
+        x = xh.copy()
+        if not ident and task.prescription.active:
+            for _ in range(4):  # x_r = x_h^ - K^-1 f_d(x_r)   (Eq. (17))
+                v = np.gradient(x, t, axis=0)
+                f = task.desired_force(t, x, v, True)
+                x = xh - f @ Kinv.T
+        params: dict[str, Any] = {"stiffness_n_per_m": K.tolist() if task.dims == 2 else float(K[0, 0])}
+        if task.dims == 1:
+            params["gain_m_per_n"] = -1.0 / float(K[0, 0])
+        if state["prior"] is None:
+            params["duration_s"] = state["eta"]
+        return Plan({"kind": "samples", "phase": phase.tolist(), "x": x.tolist(), "duration_s": task.iteration_s,
+                     "tracking": state["phase_tracking"], "stiffness": K.tolist()},
+                    not ident, "identification" if ident else "learning", params)
+
+    def update(self, task: Task, state: dict[str, Any], meas: Measurement) -> dict[str, Any]:
+        state = dict(state)
+        T = meas.duration_s
+        phase = meas.t / T if T > 0 else meas.t
+        n_bins = min(state["n_bins"], meas.t.shape[0])
+        ph, (x, f), w = _bin_average(phase, [meas.x, meas.f_h], n_bins)
+        entry = {"phase": ph.tolist(), "x": x.tolist(), "f": f.tolist(), "w": (w / w.sum()).tolist()}
+        state["data"] = state["data"] + [entry]
+        state["j"] += 1
+        return self._fit(task, state)
+
+
+LEARNERS: dict[str, Learner] = {
+    "paper-ilc": PaperILC(), "paper-dmp": PaperDMP(), "p2p-ilc": P2PILC(),
+    "fixed-impedance": FixedImpedance(), "best": Best(),
+}
+
+
+def get_learner(method: Any) -> Learner:
+    if method not in LEARNERS:
+        raise UnknownMethodError("learner.method", f"unknown method {method!r}; one of {sorted(LEARNERS)}")
+    return LEARNERS[method]

@@ -1,0 +1,79 @@
+"""Minimum-jerk point-to-point model (ilc-prescribed-force, Eq. (39)).
+
+``x_h(t, eta) = (x0 - xf) (15 tau^4 - 6 tau^5 - 10 tau^3) + x0`` with ``tau = t / eta``.
+
+The polynomial is only a model of the movement on ``0 <= tau <= 1``: past the movement's end
+the hand rests at ``xf`` (and before its start at ``x0``), so ``tau`` is clipped to [0, 1].
+Evaluating the raw polynomial beyond ``tau = 1`` would send the hand far past its goal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from controller.errors import InputError
+
+__all__ = ["minimum_jerk", "minimum_jerk_derivatives", "minimum_jerk_duration_gradient"]
+
+
+def _check(t: ArrayLike, start: ArrayLike, goal: ArrayLike, duration: float):
+    t = np.asarray(t, dtype=float)
+    x0 = np.atleast_1d(np.asarray(start, dtype=float))
+    xf = np.atleast_1d(np.asarray(goal, dtype=float))
+    if x0.shape != xf.shape or x0.ndim != 1:
+        raise InputError("goal", f"start and goal must be vectors of one shape, got {x0.shape} and {xf.shape}")
+    if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(xf))):
+        raise InputError("start", "start and goal must be finite")
+    if not np.isfinite(duration) or duration <= 0:
+        raise InputError("duration", f"must be a positive number of seconds, got {duration!r}")
+    if t.ndim != 1 or not np.all(np.isfinite(t)):
+        raise InputError("t", "must be a finite 1-D array of times [s]")
+    return t, x0, xf
+
+
+def minimum_jerk(t: ArrayLike, start: ArrayLike, goal: ArrayLike, duration: float) -> NDArray[np.float64]:
+    """Position of a minimum-jerk reach (Eq. (39)).
+
+    Parameters
+    ----------
+    t : array, shape (n_steps,) [s]
+    start, goal : array, shape (n_dims,) [m]
+    duration : float [s] — the characteristic parameter ``eta``.
+
+    Returns
+    -------
+    x : ndarray, shape (n_steps, n_dims) [m]
+    """
+    t, x0, xf = _check(t, start, goal, duration)
+    tau = np.clip(t / duration, 0.0, 1.0)[:, None]
+    # x = (x0 - xf)(15 tau^4 - 6 tau^5 - 10 tau^3) + x0
+    return (x0 - xf) * (15 * tau**4 - 6 * tau**5 - 10 * tau**3) + x0
+
+
+def minimum_jerk_derivatives(
+    t: ArrayLike, start: ArrayLike, goal: ArrayLike, duration: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Position [m], velocity [m/s] and acceleration [m/s^2], each shape (n_steps, n_dims).
+
+    Velocity and acceleration are zero outside the movement (clipped ``tau``).
+    """
+    t, x0, xf = _check(t, start, goal, duration)
+    tau_raw = t / duration
+    inside = ((tau_raw > 0) & (tau_raw < 1))[:, None]
+    tau = np.clip(tau_raw, 0.0, 1.0)[:, None]
+    d = xf - x0
+    x = x0 + d * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
+    v = d * (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration * inside
+    a = d * (60 * tau - 180 * tau**2 + 120 * tau**3) / duration**2 * inside
+    return x, v, a
+
+
+def minimum_jerk_duration_gradient(
+    t: ArrayLike, start: ArrayLike, goal: ArrayLike, duration: float
+) -> NDArray[np.float64]:
+    """d x / d duration [m/s], shape (n_steps, n_dims): ``-v(t) * t / duration``."""
+    t_arr = np.asarray(t, dtype=float)
+    _, v, _ = minimum_jerk_derivatives(t_arr, start, goal, duration)
+    # x(t/eta): dx/deta = x'(tau) * (-t/eta^2) = -v t / eta
+    return -v * (t_arr / duration)[:, None]

@@ -1,0 +1,92 @@
+"""Reference plans: what a learner asks the robot to track in one iteration.
+
+A plan is a small JSON value (``kind`` + numbers) so a learner's state, and so a session,
+survives a restart. :func:`evaluate` samples a plan on a time grid:
+``x_r, v_r, a_r`` [m, m/s, m/s^2], each (n_steps, n_dims).
+
+=================  =========================================================================
+kind               reference
+=================  =========================================================================
+``minimum_jerk``   ``x_mj(t; start, goal, duration) + gain * f_d(t)`` (ilc Eqs. (36), (44))
+``dmp``            rollout of a DMP (dmp Eqs. (35)–(37))
+``samples``        samples on a phase grid, interpolated (point-to-point ILC, ``best``)
+=================  =========================================================================
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.interpolate
+import scipy.signal
+from numpy.typing import NDArray
+
+from controller import dmp as dmp_mod
+from controller.minjerk import minimum_jerk_derivatives
+
+__all__ = ["evaluate", "samples_plan"]
+
+
+def _derivatives(t: NDArray[np.float64], x: NDArray[np.float64]):
+    v = np.gradient(x, t, axis=0)
+    a = np.gradient(v, t, axis=0)
+    return v, a
+
+
+def _smooth_derivatives(t: NDArray[np.float64], x: NDArray[np.float64]):
+    dt = float(t[1] - t[0])
+    window = max(5, int(round(0.025 / dt)) | 1)
+    if window >= t.shape[0]:
+        return _derivatives(t, x)
+    v = scipy.signal.savgol_filter(x, window, 3, deriv=1, delta=dt, axis=0, mode="interp")
+    a = scipy.signal.savgol_filter(x, window, 3, deriv=2, delta=dt, axis=0, mode="interp")
+    return v, a
+
+
+def samples_plan(phase: NDArray[np.float64], x: NDArray[np.float64], duration_s: float) -> dict[str, Any]:
+    return {"kind": "samples", "phase": np.asarray(phase).tolist(), "x": np.asarray(x).tolist(),
+            "duration_s": float(duration_s)}
+
+
+def evaluate(plan: dict[str, Any], t: NDArray[np.float64], *, time_scale: float = 1.0, desired_force=None):
+    """Sample ``plan`` at times ``t`` [s]; ``time_scale`` stretches the plan's timeline.
+
+    ``desired_force(t, x, v) -> f_d`` is needed by plans that add a gain times ``f_d``.
+    """
+    kind = plan["kind"]
+    if kind == "ilc_gain":
+        xb, vb, _ = evaluate(plan["base"], t, time_scale=time_scale)
+        f = desired_force(t, xb, vb)
+        # x_r = mu f_d + x_h^(t, eta_h^)  (ilc Eq. (36))
+        x = xb + plan["gain"] * f
+        v, a = _derivatives(t, x)
+        return x, v, a
+    if kind == "table":
+        tt = np.asarray(plan["t"], dtype=float)
+        xs = np.asarray(plan["x"], dtype=float)
+        x = np.stack([np.interp(t, tt * time_scale, xs[:, d]) for d in range(xs.shape[1])], axis=1)
+        # Feedforward from a table's raw finite differences would amplify its sample-to-sample
+        # noise a million-fold (1 kHz squared): derivatives come from a 25 ms Savitzky-Golay fit.
+        v, a = _smooth_derivatives(t, x)
+        return x, v, a
+    if kind == "minimum_jerk":
+        x, v, a = minimum_jerk_derivatives(t, plan["start"], plan["goal"], plan["duration_s"] * time_scale)
+        return x, v, a
+    if kind == "dmp":
+        model = dmp_mod.DMPModel.from_dict(plan["model"])
+        return dmp_mod.rollout_states(model, t, tau=model.tau * time_scale)
+    if kind == "samples":
+        phase = np.asarray(plan["phase"], dtype=float)
+        xs = np.asarray(plan["x"], dtype=float)
+        if xs.ndim == 1:
+            xs = xs[:, None]
+        ph = np.clip(t / (plan["duration_s"] * time_scale), phase[0], phase[-1])
+        spline = scipy.interpolate.CubicSpline(phase, xs, axis=0, bc_type="clamped")
+        x = spline(ph)
+        scale = 1.0 / (plan["duration_s"] * time_scale)
+        inside = ((t / (plan["duration_s"] * time_scale) > phase[0]) & (t / (plan["duration_s"] * time_scale) < phase[-1]))[:, None]
+        v = spline(ph, 1) * scale * inside
+        a = spline(ph, 2) * scale**2 * inside
+        return x, v, a
+    raise ValueError(f"unknown plan kind {kind!r}")

@@ -1,0 +1,157 @@
+"""Scenarios: a whole virtual-patient session described as one JSON value, run headless.
+
+Fields (all optional; defaults reproduce ilc-prescribed-force §IV in 1-D):
+
+- ``seed`` (int), ``dims`` (1|2), ``iterations`` (int), ``iteration_s`` (nominal iteration window
+  [s]; default the patient's movement duration), ``control_hz`` (default 1000)
+- ``robot {mass_kg, damping_ns_per_m, bias_force_n, kd, cd}``
+- ``patient {stiffness_n_per_m, motion, speed_variation, sensor_noise_n, tremor}`` — see
+  :mod:`controller.patient`
+- ``prescription {mode, profile}`` — see :mod:`controller.forces`
+- ``learner {method, options}`` — see :mod:`controller.learners`
+- ``demonstrations`` (count of free movements recorded first, for DMP methods; default 5 when
+  the method needs them) or ``demonstration_data`` ([{t_s, x_m}, ...]); ``warm_start``.
+
+:func:`run` returns the summary (``summary.json`` contract).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controller.errors import InputError
+from controller.forces import Prescription, parse_prescription
+from controller.hman import RobotParams
+from controller.learners import get_learner
+from controller.patient import PatientModel
+from controller.patient import parse_patient as _parse_patient_model
+from controller.validation import check_trajectory, number
+
+__all__ = ["Scenario", "parse", "parse_patient", "run", "DEFAULT_ITERATIONS"]
+
+DEFAULT_ITERATIONS = 12
+_TOP = {"seed", "dims", "iterations", "iteration_s", "control_hz", "robot", "patient", "prescription",
+        "learner", "demonstrations", "demonstration_data", "warm_start", "name", "description"}
+_ROBOT = {"mass_kg", "damping_ns_per_m", "bias_force_n", "kd", "cd", "max_speed_m_s", "max_force_n"}
+_DEMO_METHODS = {"paper-dmp"}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    seed: int
+    dims: int
+    iterations: int
+    iteration_s: float
+    robot: RobotParams
+    patient: PatientModel
+    prescription: Prescription
+    method: str
+    options: dict
+    demonstrations: tuple
+    warm_start: dict | None
+    source: dict
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "seed": self.seed, "dims": self.dims, "iterations": self.iterations, "iteration_s": self.iteration_s,
+            "control_hz": self.robot.control_hz,
+            "robot": {k: getattr(self.robot, k) for k in ("mass_kg", "damping_ns_per_m", "bias_force_n", "kd", "cd")},
+            "patient": self.patient.config, "prescription": self.prescription.to_dict(),
+            "learner": {"method": self.method, "options": self.options},
+            "demonstrations": len(self.demonstrations),
+        }
+
+
+def parse_patient(patient: Any, dims: int) -> dict[str, Any]:
+    """Validate a virtual-patient model and return it normalised, defaults filled (JSON)."""
+    return _parse_patient_model(patient, dims).config
+
+
+def _int(v: Any, field: str, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) and not (isinstance(v, float) and v.is_integer()):
+        raise InputError(field, f"must be an integer, got {v!r}")
+    v = int(v)
+    if not lo <= v <= hi:
+        raise InputError(field, f"must be in [{lo}, {hi}], got {v}")
+    return v
+
+
+def parse(scenario: Any) -> Scenario:
+    """Validate a scenario dict; every error names its field (``patient.tremor.amplitude_n``)."""
+    if isinstance(scenario, Scenario):
+        return scenario
+    if not isinstance(scenario, dict):
+        raise InputError("scenario", "must be a JSON object")
+    unknown = sorted(set(scenario) - _TOP)
+    if unknown:
+        raise InputError(unknown[0], f"is not a scenario field; fields: {sorted(_TOP)}")
+    seed = _int(scenario.get("seed", 0), "seed", 0, 2**32 - 1)
+    dims = _int(scenario.get("dims", 1), "dims", 1, 2)
+    iterations = _int(scenario.get("iterations", DEFAULT_ITERATIONS), "iterations", 1, 200)
+    robot_cfg = scenario.get("robot", {}) or {}
+    if not isinstance(robot_cfg, dict):
+        raise InputError("robot", "must be an object")
+    bad = sorted(set(robot_cfg) - _ROBOT)
+    if bad:
+        raise InputError(f"robot.{bad[0]}", f"is not a robot field; fields: {sorted(_ROBOT)}")
+    control_hz = number(scenario.get("control_hz", 1000.0), "control_hz", lo=50.0, hi=20000.0)
+    robot = RobotParams(**{k: number(v, f"robot.{k}") for k, v in robot_cfg.items()}, control_hz=control_hz)
+    patient = _parse_patient_model(scenario.get("patient"), dims)
+    prescription = parse_prescription(scenario.get("prescription", {"mode": "none"}))
+    learner = scenario.get("learner", {}) or {}
+    if not isinstance(learner, dict):
+        raise InputError("learner", "must be an object {method, options}")
+    method = learner.get("method", "best")
+    get_learner(method)
+    options = learner.get("options", {}) or {}
+    if not isinstance(options, dict):
+        raise InputError("learner.options", "must be an object")
+    iteration_s = number(scenario.get("iteration_s", patient.duration_s), "iteration_s", lo=0.2, hi=60.0)
+    demos: list = []
+    if "demonstration_data" in scenario and scenario["demonstration_data"] is not None:
+        data = scenario["demonstration_data"]
+        if not isinstance(data, list):
+            raise InputError("demonstration_data", "must be a list of {t_s, x_m}")
+        for i, d in enumerate(data):
+            if not isinstance(d, dict):
+                raise InputError(f"demonstration_data[{i}]", "must be an object {t_s, x_m}")
+            demos.append(check_trajectory(d.get("t_s"), d.get("x_m"), field=f"demonstration_data[{i}]", dims=dims))
+    else:
+        count = scenario.get("demonstrations", 5 if method in _DEMO_METHODS else 0)
+        count = _int(count, "demonstrations", 0, 50)
+        if count:
+            from controller.patient import record_demonstrations
+
+            demos = record_demonstrations(patient, dims, count, seed + 7919)
+    if method in _DEMO_METHODS and not demos:
+        raise InputError("demonstrations", f"{method} needs at least one demonstration")
+    warm = scenario.get("warm_start")
+    if warm is not None and not isinstance(warm, dict):
+        raise InputError("warm_start", "must be an object (a learned trajectory's parameters) or null")
+    return Scenario(seed, dims, iterations, iteration_s, robot, patient, prescription, method, dict(options),
+                    tuple(demos), warm, scenario)
+
+
+def run(scenario: dict[str, Any]) -> dict[str, Any]:
+    """Run a whole session headless and return the summary (``summary.json``)."""
+    from controller.session import SessionRun
+
+    started = time.perf_counter()
+    sc = parse(scenario)
+    session = SessionRun(sc)
+    iterations = []
+    while session.completed < session.total:
+        rec = session.run_iteration()
+        rec.pop("traces")
+        iterations.append(rec)
+    return {
+        "scenario": sc.to_dict(),
+        "method": sc.method,
+        "iterations": iterations,
+        "estimates": session.estimates(),
+        "wall_s": time.perf_counter() - started,
+    }

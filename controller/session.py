@@ -1,0 +1,219 @@
+"""One session, iteration by iteration: plan -> simulate -> measure -> learn.
+
+:class:`SessionRun` is what the server's session runner and ``phri simulate`` drive. It keeps
+no hidden state beyond the learner's JSON state and the count of completed iterations, so a
+session resumes exactly after a restart: ``SessionRun(scenario, learner_state=saved)``.
+The random draws of iteration ``j`` come from ``default_rng([seed, j])``, so a resumed session
+sees the same patient as an uninterrupted one.
+
+Two ways to run an iteration:
+
+- :meth:`SessionRun.run_iteration` — the whole iteration in one vectorised pass (fast pace);
+- :meth:`SessionRun.begin_iteration` / :meth:`SessionRun.finish_iteration` — a
+  :class:`~controller.hman.IterationStepper` to advance tick by tick against a wall clock, with a
+  stop that halts the robot at the next tick.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controller import plans
+from controller.errors import InputError
+from controller.hman import IterationInputs, IterationResult, IterationStepper, clamp_to_workspace, simulate_iteration
+from controller.learners import Measurement, Plan, Task, get_learner, performance_index
+from controller.scenario import Scenario, parse
+
+__all__ = ["SessionRun", "PreparedIteration"]
+
+
+@dataclass(frozen=True)
+class PreparedIteration:
+    index: int
+    plan: Plan
+    inputs: IterationInputs
+    x0: np.ndarray
+    speed_factor: float
+
+
+class SessionRun:
+    """A session of ``scenario.iterations`` iterations of one learner on one virtual patient."""
+
+    def __init__(self, scenario: dict[str, Any] | Scenario, *, learner_state: dict[str, Any] | None = None):
+        self.scenario = parse(scenario)
+        sc = self.scenario
+        self.learner = get_learner(sc.method)
+        self.task = Task(
+            dims=sc.dims, start=sc.patient.start.copy(), goal=sc.patient.goal.copy(),
+            duration_s=sc.iteration_s, iteration_s=sc.iteration_s, control_hz=sc.robot.control_hz,
+            mass_kg=sc.robot.mass_kg, prescription=sc.prescription, demonstrations=sc.demonstrations,
+        )
+        if learner_state is not None:
+            if not isinstance(learner_state, dict) or learner_state.get("method") != sc.method:
+                raise InputError("learner_state", f"is not a saved state of {sc.method}")
+            self._state = copy.deepcopy(learner_state)
+            self.completed = int(learner_state.get("_completed", 0))
+        else:
+            self._state = self.learner.init(self.task, sc.options)
+            if sc.warm_start:
+                self._state = self._warm(self._state, sc.warm_start)
+            self.completed = 0
+        self.total = sc.iterations
+
+    # -- warm start (ilc-prescribed-force Remark 5) ------------------------------------------
+
+    def _warm(self, state: dict[str, Any], warm: dict[str, Any]) -> dict[str, Any]:
+        saved = warm.get("state") if isinstance(warm.get("state"), dict) else None
+        if saved is None or saved.get("method") != self.scenario.method:
+            return state
+        state = dict(state)
+        if self.scenario.method == "best":
+            for k in ("K", "zeta", "eta", "prior", "n_basis"):
+                if k in saved:
+                    state[k] = saved[k]
+            state["data"] = list(saved.get("data", []))[-4:]
+        elif self.scenario.method == "paper-ilc":
+            state.update(step=2, j=0, eta_h=saved.get("eta_h", state["eta_h"]), mu=saved.get("mu", state["mu"]),
+                         rls=None, opt=None, trials=[])
+        elif self.scenario.method in ("paper-dmp", "p2p-ilc"):
+            for k in ("model", "t", "x"):
+                if k in saved:
+                    state[k] = saved[k]
+        return state
+
+    # -- iterations --------------------------------------------------------------------------
+
+    def _rng(self, index: int) -> np.random.Generator:
+        return np.random.default_rng([self.scenario.seed, index])
+
+    def prepare(self) -> PreparedIteration:
+        """Plan the next iteration and draw this movement of the patient."""
+        if self.completed >= self.total:
+            raise InputError("iterations", "the session has completed all its iterations")
+        sc, task = self.scenario, self.task
+        index = self.completed + 1
+        rng = self._rng(index)
+        plan = self.learner.plan(task, self._state)
+        r = sc.patient.draw_speed_factor(rng)
+        t = task.grid(sc.iteration_s * r)
+        real = sc.patient.realize(t, r, rng)
+
+        def desired(tt, xx, vv):
+            return task.desired_force(tt, xx, vv, True)
+
+        x_r, v_r, a_r = plans.evaluate(plan.plan, t, desired_force=desired)
+        clamped = clamp_to_workspace(x_r)
+        if not np.array_equal(clamped, x_r):  # a clamped sample holds still
+            moved = np.any(clamped != x_r, axis=1)
+            v_r, a_r = v_r.copy(), a_r.copy()
+            v_r[moved] = 0.0
+            a_r[moved] = 0.0
+            x_r = clamped
+        f_d = task.desired_force(t, x_r, v_r, plan.prescribed)
+        inputs = IterationInputs(t, x_r, v_r, a_r, f_d, real.x_h, real.f_tremor, real.noise, sc.patient.stiffness)
+        return PreparedIteration(index, plan, inputs, real.x_h[0].copy(), r)
+
+    def run_iteration(self, *, stop_at: int | None = None) -> dict[str, Any]:
+        """Run the next iteration as fast as possible; returns its record (see :meth:`_record`)."""
+        prep = self.prepare()
+        res = simulate_iteration(self.scenario.robot, prep.inputs, prep.x0, stop_at=stop_at)
+        return self._complete(prep, res)
+
+    def begin_iteration(self) -> tuple[PreparedIteration, IterationStepper]:
+        prep = self.prepare()
+        return prep, IterationStepper(self.scenario.robot, prep.inputs, prep.x0)
+
+    def finish_iteration(self, prep: PreparedIteration, stepper: IterationStepper) -> dict[str, Any]:
+        return self._complete(prep, stepper.result())
+
+    def _complete(self, prep: PreparedIteration, res: IterationResult) -> dict[str, Any]:
+        record = self._record(prep, res)
+        if not res.stopped:
+            meas = Measurement(res.time, res.position, res.force_measured, res.force_desired, res.reference,
+                               prep.plan.prescribed, False)
+            self._state = self.learner.update(self.task, self._state, meas)
+            self.completed += 1
+            self._state["_completed"] = self.completed
+        return record
+
+    def _record(self, prep: PreparedIteration, res: IterationResult) -> dict[str, Any]:
+        f_e = res.force_error
+        f_e_true = res.true_force_error
+        weight = self.scenario.robot.mass_kg if self.scenario.method == "paper-ilc" else 1.0
+        return {
+            "index": prep.index,
+            "phase": prep.plan.phase,
+            "duration_s": float(res.time[-1] - res.time[0]),
+            "performance_index": performance_index(res.time, f_e, weight),
+            "force_error_rms_n": float(np.sqrt(np.mean(np.sum(f_e**2, axis=1)))),
+            "true_force_error_rms_n": float(np.sqrt(np.mean(np.sum(f_e_true**2, axis=1)))),
+            "parameters": _jsonable(prep.plan.parameters),
+            "prescribed": prep.plan.prescribed,
+            "speed_factor": prep.speed_factor,
+            "stopped": res.stopped,
+            "stop_reason": res.stop_reason,
+            "traces": {
+                "t_s": res.time, "x_m": res.position, "x_r_m": res.reference, "x_h_m": res.intended,
+                "f_h_n": res.force_measured, "f_true_n": res.force_true, "f_d_n": res.force_desired,
+            },
+        }
+
+    # -- what was learned --------------------------------------------------------------------
+
+    def learner_state(self) -> dict[str, Any]:
+        """The learner's state as JSON (pass back as ``learner_state=`` to resume)."""
+        state = copy.deepcopy(self._state)
+        state["_completed"] = self.completed
+        return state
+
+    def estimates(self) -> dict[str, Any]:
+        s = self._state
+        out: dict[str, Any] = {}
+        if s["method"] == "paper-ilc":
+            out["duration_s"] = s["eta_h"] if s["step"] == 2 else s["eta"]
+            if s["step"] == 2:
+                out["gain_m_per_n"] = s["mu"]
+                if s["mu"] < 0:
+                    out["stiffness_n_per_m"] = -1.0 / s["mu"]
+        elif s["method"] == "best" and s.get("K") is not None:
+            K = np.asarray(s["K"])
+            out["stiffness_n_per_m"] = float(K[0, 0]) if self.task.dims == 1 else K.tolist()
+            if self.task.dims == 1:
+                out["gain_m_per_n"] = -1.0 / float(K[0, 0])
+            if s.get("prior") is None:
+                out["duration_s"] = s["eta"]
+        return out
+
+    def learned_trajectory(self) -> dict[str, Any]:
+        """The reference the learner would give next: ``{method, parameters, t_s, x_m}``."""
+        plan = self.learner.plan(self.task, self._state)
+        t = self.task.grid()
+
+        def desired(tt, xx, vv):
+            return self.task.desired_force(tt, xx, vv, True)
+
+        x = plans.evaluate(plan.plan, t, desired_force=desired)[0]
+        step = max(1, t.shape[0] // 500)
+        compact = {k: v for k, v in self._state.items() if k not in ("history",)}
+        return {
+            "method": self.scenario.method,
+            "parameters": {**_jsonable(plan.parameters), "estimates": _jsonable(self.estimates()), "state": compact},
+            "t_s": t[::step].tolist(),
+            "x_m": x[::step].tolist(),
+        }
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
