@@ -598,8 +598,13 @@ class Best:
             params["gain_m_per_n"] = -1.0 / float(K[0, 0])
         if state["prior"] is None:
             params["duration_s"] = state["eta"]
+        # Track the phase once the arm is known and the patient's tempo has been seen to vary
+        # (an iteration lasted more than 1 % longer or shorter than planned): with a steady
+        # tempo the clock is the better phase estimate (no sensor noise in it).
+        tempo_varies = any(abs(T / task.iteration_s - 1.0) > 0.01 for T in state.get("durations", []))
+        tracking = state["phase_tracking"] and state["K"] is not None and tempo_varies
         return Plan({"kind": "samples", "phase": phase.tolist(), "x": x.tolist(), "duration_s": task.iteration_s,
-                     "tracking": state["phase_tracking"], "stiffness": K.tolist()},
+                     "tracking": tracking, "x_h": xh.tolist(), "stiffness": K.tolist(), "prescribed": not ident},
                     not ident, "identification" if ident else "learning", params)
 
     def update(self, task: Task, state: dict[str, Any], meas: Measurement) -> dict[str, Any]:
@@ -610,6 +615,7 @@ class Best:
         ph, (x, f), w = _bin_average(phase, [meas.x, meas.f_h], n_bins)
         entry = {"phase": ph.tolist(), "x": x.tolist(), "f": f.tolist(), "w": (w / w.sum()).tolist()}
         state["data"] = state["data"] + [entry]
+        state["durations"] = state.get("durations", []) + [T]
         state["j"] += 1
         return self._fit(task, state)
 

@@ -27,6 +27,7 @@ from controller.errors import InputError
 from controller.hman import IterationInputs, IterationResult, IterationStepper, clamp_to_workspace, simulate_iteration
 from controller.learners import Measurement, Plan, Task, get_learner, performance_index
 from controller.scenario import Scenario, parse
+from controller.tracking import tracked_reference
 
 __all__ = ["SessionRun", "PreparedIteration"]
 
@@ -105,7 +106,17 @@ class SessionRun:
         def desired(tt, xx, vv):
             return task.desired_force(tt, xx, vv, True)
 
-        x_r, v_r, a_r = plans.evaluate(plan.plan, t, desired_force=desired)
+        if plan.plan.get("tracking"):
+            def desired_on(tt, xx, vv):
+                return task.desired_force(tt, xx, vv, plan.prescribed)
+
+            x_r, v_r, a_r, _f, _phi = tracked_reference(
+                sc.robot, np.asarray(plan.plan["phase"]), np.asarray(plan.plan["x"]), np.asarray(plan.plan["x_h"]),
+                np.asarray(plan.plan["stiffness"]), plan.plan["duration_s"], desired_on, t, real.x_h,
+                real.f_tremor, real.noise, sc.patient.stiffness, real.x_h[0],
+            )
+        else:
+            x_r, v_r, a_r = plans.evaluate(plan.plan, t, desired_force=desired)
         clamped = clamp_to_workspace(x_r)
         if not np.array_equal(clamped, x_r):  # a clamped sample holds still
             moved = np.any(clamped != x_r, axis=1)
@@ -113,7 +124,10 @@ class SessionRun:
             v_r[moved] = 0.0
             a_r[moved] = 0.0
             x_r = clamped
-        f_d = task.desired_force(t, x_r, v_r, plan.prescribed)
+        if plan.plan.get("tracking"):
+            f_d = _f if not np.any(clamped != x_r) else task.desired_force(_phi * plan.plan["duration_s"], x_r, v_r, plan.prescribed)
+        else:
+            f_d = task.desired_force(t, x_r, v_r, plan.prescribed)
         inputs = IterationInputs(t, x_r, v_r, a_r, f_d, real.x_h, real.f_tremor, real.noise, sc.patient.stiffness)
         return PreparedIteration(index, plan, inputs, real.x_h[0].copy(), r)
 
