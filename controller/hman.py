@@ -316,7 +316,13 @@ def simulate_iteration(
         cmd = _command(robot, kd, cd, x, v, inp.x_r, inp.v_r, inp.a_r, inp.f_d)
         return IterationResult(inp.t, x, v, inp.x_r, inp.f_d, f_meas, f_true, inp.x_h, cmd)
     # Halt: from the tick after the request, the reference freezes where the handle is.
-    k0 = min(k_stop + 1, inp.t.shape[0] - 1)
+    k0 = k_stop + 1
+    if k0 >= inp.t.shape[0] - 1:  # the request came on the last tick: nothing left to halt
+        k0 = inp.t.shape[0] - 1
+        f_true, f_meas = _forces(inp, x)
+        cmd = _command(robot, kd, cd, x, v, inp.x_r, inp.v_r, inp.a_r, inp.f_d)
+        return IterationResult(inp.t, x, v, inp.x_r, inp.f_d, f_meas, f_true, inp.x_h, cmd,
+                               stopped=True, stop_reason=reason, stop_index=k_stop)
     end = min(inp.t.shape[0], k0 + max(2, int(round(hold_s * robot.control_hz))))
     hold_inp = _hold_inputs(inp, k0, x[k0])
     hold_inp = replace(

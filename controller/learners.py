@@ -49,14 +49,28 @@ class Task:
     mass_kg: float
     prescription: Prescription
     demonstrations: tuple = ()  # ((t (n,), x (n, dims)), ...)
+    #: velocity of the task's nominal path on a uniform phase grid (n_p, dims) [m/s]: the mean of
+    #: the demonstrations, or the nominal minimum-jerk reach. It gives f_d its direction in 2-D.
+    nominal_velocity: NDArray[np.float64] | None = None
 
     def grid(self, duration: float | None = None) -> NDArray[np.float64]:
         T = self.iteration_s if duration is None else duration
         return np.arange(0.0, T + 0.5 / self.control_hz, 1.0 / self.control_hz)
 
     def desired_force(self, t, x_r, v_r, prescribed: bool) -> NDArray[np.float64]:
+        """``f_d`` on a reference, shape (n, dims) [N]. ``t`` is the movement's own time [s].
+
+        In 2-D the direction of motion is the tangent of the task's nominal path at that phase
+        (not of ``v_r``): a property of the task, the same for every learner, and free of the
+        feedback a reference-dependent direction would create. ``v_r`` is used when no nominal
+        path is known.
+        """
         if not prescribed:
             return np.zeros_like(x_r)
+        if self.nominal_velocity is not None and self.dims == 2:
+            grid = np.linspace(0.0, 1.0, self.nominal_velocity.shape[0])
+            ph = np.clip(np.asarray(t) / self.iteration_s, 0.0, 1.0)
+            v_r = np.stack([np.interp(ph, grid, self.nominal_velocity[:, d]) for d in range(self.dims)], axis=1)
         return self.prescription.evaluate(t, x_r, v_r, self.start, self.goal)
 
 

@@ -197,7 +197,7 @@ def record_demonstrations(patient: Any, dims: int, count: int, seed: int, *, rat
     demos = []
     for _ in range(count):
         r = model.draw_speed_factor(rng)
-        duration = model.duration_s * r * 1.1
+        duration = model.duration_s * r
         t = np.arange(0.0, duration + 0.5 / rate_hz, 1.0 / rate_hz)
         x = model.intended(t, r)
         window = np.sin(np.pi * np.clip(t / (model.duration_s * r), 0, 1))[:, None]

@@ -52,6 +52,7 @@ class SessionRun:
             dims=sc.dims, start=sc.patient.start.copy(), goal=sc.patient.goal.copy(),
             duration_s=sc.iteration_s, iteration_s=sc.iteration_s, control_hz=sc.robot.control_hz,
             mass_kg=sc.robot.mass_kg, prescription=sc.prescription, demonstrations=sc.demonstrations,
+            nominal_velocity=_nominal_velocity(sc),
         )
         if learner_state is not None:
             if not isinstance(learner_state, dict) or learner_state.get("method") != sc.method:
@@ -219,6 +220,21 @@ class SessionRun:
             "t_s": t[::step].tolist(),
             "x_m": x[::step].tolist(),
         }
+
+
+def _nominal_velocity(sc: Scenario) -> np.ndarray:
+    """Velocity of the task's nominal path on 501 phases (the clinic's knowledge of the task)."""
+    phase = np.linspace(0.0, 1.0, 501)
+    t = phase * sc.iteration_s
+    if sc.demonstrations:
+        from controller import dmp as dmp_mod
+
+        model = dmp_mod.fit([d[0] for d in sc.demonstrations], [d[1] for d in sc.demonstrations],
+                            n_basis=30, alpha=25.0, beta=6.25, c=4.94, tau=sc.iteration_s)
+        return dmp_mod.rollout_states(model, t)[1]
+    from controller.minjerk import minimum_jerk_derivatives
+
+    return minimum_jerk_derivatives(t, sc.patient.start, sc.patient.goal, sc.iteration_s)[1]
 
 
 def _jsonable(v: Any) -> Any:
