@@ -29,7 +29,7 @@ The simulator discretises this continuous loop *exactly* at the control rate wit
 first-order hold on ``u`` (augmented matrix exponential), so the simulated 1 kHz samples are
 the continuous impedance loop of the papers' simulation studies, not a forward-Euler
 approximation (with ``c_d = 2000 1/s`` forward Euler at 1 ms is at its stability limit).
-A whole iteration is one vectorised pass (modal decomposition + ``scipy.signal.lfilter``);
+A whole iteration is one vectorised pass (IIR filters, ``scipy.signal.lfilter``);
 :class:`IterationStepper` advances the very same recursion one tick at a time for paced,
 stoppable sessions.
 
@@ -269,7 +269,7 @@ def _hold_inputs(inp: IterationInputs, start: int, x_freeze: NDArray[np.float64]
 def _gains(robot: RobotParams, hold: bool) -> tuple[float, float]:
     if hold:
         w = robot.hold_omega_rad_s
-        return w * w, 2.2 * w  # a soft, slightly over-damped hold (distinct poles: modal form applies)
+        return w * w, 2.2 * w  # a soft, slightly over-damped hold
     return robot.kd, robot.cd
 
 

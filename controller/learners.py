@@ -17,6 +17,8 @@ Methods (contract): ``paper-ilc``, ``paper-dmp``, ``p2p-ilc``, ``fixed-impedance
 
 from __future__ import annotations
 
+import functools
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -446,6 +448,13 @@ def _sym_from(v: NDArray[np.float64], dims: int) -> NDArray[np.float64]:
     return np.array([[v[0], v[1]], [v[1], v[2]]])
 
 
+@functools.lru_cache(maxsize=32)
+def _prior_table(prior_json: str, iteration_s: float):
+    """A demonstration prior sampled once on 4001 phases (its DMP rollout is the costly part)."""
+    grid = np.linspace(0.0, 1.0, 4001)
+    return grid, plans.evaluate(json.loads(prior_json), grid * iteration_s)[0]
+
+
 class Best:
     """The product's learner: identify the arm, then invert it — in the phase domain.
 
@@ -504,7 +513,8 @@ class Best:
         t = phase * task.iteration_s
         if state["prior"] is None:
             return minimum_jerk(t, task.start, task.goal, state["eta"] if eta is None else eta)
-        return plans.evaluate(state["prior"], t)[0]
+        grid, table = _prior_table(json.dumps(state["prior"]), task.iteration_s)
+        return np.stack([np.interp(phase, grid, table[:, d]) for d in range(table.shape[1])], axis=1)
 
     def _solve(self, task: Task, state, eta: float | None = None):
         """Weighted LS for (K, zeta) over every stored iteration; returns (K, zeta, residual)."""

@@ -6,8 +6,8 @@ For ``s' = A s + B u`` with ``u`` linear between samples ``t_k = k h``:
     Phi = e^{A h},  G1 = int_0^h e^{A r} dr B,  G2 = int_0^h e^{A r} (h - r)/h dr B,
 
 all read off one matrix exponential of ``[[A h, B h, 0], [0, 0, I], [0, 0, 0]]``.
-A whole trajectory is propagated in the modal basis of ``Phi`` as first-order IIR filters
-(``scipy.signal.lfilter``), which is what makes a 10 s, 1 kHz iteration cost well under a millisecond.
+A whole trajectory is propagated as IIR filters ``(zI - Phi)^-1`` (``scipy.signal.lfilter``), exact
+for repeated poles too, which is what makes a 10 s, 1 kHz iteration cost about a millisecond.
 """
 
 from __future__ import annotations
@@ -29,7 +29,6 @@ class Discrete(NamedTuple):
     phi: NDArray[np.float64]
     g1: NDArray[np.float64]
     g2: NDArray[np.float64]
-    modal: tuple[NDArray[np.complex128], NDArray[np.complex128], NDArray[np.complex128]] | None
 
 
 def foh_discretize(a: NDArray[np.float64], b: NDArray[np.float64], h: float) -> Discrete:
@@ -43,9 +42,7 @@ def foh_discretize(a: NDArray[np.float64], b: NDArray[np.float64], h: float) -> 
     for arr in (phi, g1, g2):
         if not np.all(np.isfinite(arr)):
             raise NumericalError("system", "discretisation is not finite")
-    lam, vec = np.linalg.eig(phi)
-    modal = (lam, vec, np.linalg.inv(vec)) if np.linalg.cond(vec) < 1e8 else None
-    return Discrete(phi, g1, g2, modal)
+    return Discrete(phi, g1, g2)
 
 
 @functools.lru_cache(maxsize=128)
@@ -58,6 +55,39 @@ def discretize(a: NDArray[np.float64], b: NDArray[np.float64], h: float) -> Disc
     return cached_foh(tuple(a.ravel()), tuple(b.ravel()), a.shape, b.shape, float(h))
 
 
+@functools.lru_cache(maxsize=128)
+def _tf_key(phi_key: tuple, n: int):
+    phi = np.array(phi_key).reshape(n, n)
+    den = np.poly(phi)  # det(zI - Phi)
+    nums = []
+    for j in range(n):
+        b = np.zeros((n, 1))
+        b[j, 0] = 1.0
+        num, _ = scipy.signal.ss2tf(phi, b, np.eye(n), np.zeros((n, 1)))
+        nums.append(num)  # (n_states, n+1): (zI - Phi)^-1 e_j, row per state
+    return den, nums
+
+
+def _filter(phi: NDArray[np.float64], drive: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Zero-state ``s_{k+1} = Phi s_k + drive_k`` from ``s_0 = 0``; returns s_1..s_N, shape like drive.
+
+    Each state is a sum of IIR filters ``(zI - Phi)^-1`` on the drive columns (``lfilter``), which is
+    exact also for repeated poles (a critically damped DMP), where an eigenbasis does not exist.
+    """
+    n = phi.shape[0]
+    den, nums = _tf_key(tuple(phi.ravel()), n)
+    out = np.zeros(drive.shape[:1] + (n,) + drive.shape[2:])
+    for j in range(n):
+        col = drive[:, j]
+        for i in range(n):
+            num = nums[j][i]
+            if np.any(num):
+                # (zI - Phi)^-1 is strictly proper: s_{k+1} depends on drive_k (one-step delay), so
+                # filtering drive_0..drive_{N-1} with z (num without its leading zero) gives s_1..s_N
+                out[:, i] += scipy.signal.lfilter(num[1:], den, col, axis=0)
+    return out
+
+
 def propagate(d: Discrete, s0: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
     """States ``s_0 .. s_{N-1}``, shape (N, n_states), for inputs ``u`` of shape (N, n_inputs)."""
     n_steps = u.shape[0]
@@ -66,20 +96,8 @@ def propagate(d: Discrete, s0: NDArray[np.float64], u: NDArray[np.float64]) -> N
     if n_steps == 1:
         return out
     drive = u[:-1] @ d.g1.T + (u[1:] - u[:-1]) @ d.g2.T  # G1 u_k + G2 (u_{k+1} - u_k)
-    if d.modal is not None:
-        lam, vec, inv = d.modal
-        q0 = inv @ s0
-        g = drive @ inv.T
-        q = np.empty((n_steps - 1, lam.shape[0]), dtype=complex)
-        for i, li in enumerate(lam):
-            # q_{k+1} = lambda_i q_k + g_k: a first-order IIR filter started from q_0
-            q[:, i] = scipy.signal.lfilter([1.0], [1.0, -li], g[:, i], zi=[li * q0[i]])[0]
-        out[1:] = np.real(q @ vec.T)
-    else:  # a defective (repeated-pole) system: the plain recursion
-        s = s0.astype(float).copy()
-        for k in range(n_steps - 1):
-            s = d.phi @ s + drive[k]
-            out[k + 1] = s
+    drive[0] += d.phi @ s0  # the initial state enters as s_1 = Phi s_0 + drive_0
+    out[1:] = _filter(d.phi, drive)
     return out
 
 
@@ -96,18 +114,6 @@ def propagate_zero_state(d: Discrete, u: NDArray[np.float64]) -> NDArray[np.floa
     if n_steps == 1:
         return out
     du = u[1:] - u[:-1]
-    if d.modal is None:
-        s = np.zeros((ns, k))
-        for i in range(n_steps - 1):
-            s = d.phi @ s + d.g1 @ u[i][None, :] + d.g2 @ du[i][None, :]
-            out[i + 1] = s
-        return out
-    lam, vec, inv = d.modal
-    w1 = inv @ d.g1[:, 0]
-    w2 = inv @ d.g2[:, 0]
-    q = np.empty((n_steps - 1, ns, k), dtype=complex)
-    for i, li in enumerate(lam):
-        g = w1[i] * u[:-1] + w2[i] * du
-        q[:, i, :] = scipy.signal.lfilter([1.0], [1.0, -li], g, axis=0)
-    out[1:] = np.real(np.einsum("sm,nmk->nsk", vec, q))
+    drive = d.g1[None, :, 0, None] * u[:-1, None, :] + d.g2[None, :, 0, None] * du[:, None, :]  # (N-1, ns, k)
+    out[1:] = _filter(d.phi, drive)
     return out

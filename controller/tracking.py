@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.hman import RobotParams, _closed_loop
-from controller.lti import discretize, propagate
+from controller.lti import discretize
 
 __all__ = ["TrackingConfig", "tracked_reference"]
 
@@ -112,8 +112,14 @@ def tracked_reference(
         first = False
         if k1 == k0:
             break
-        states = propagate(sys, s, u[k0 : k1 + 1])
-        s = states[-1]
+        # a block of ten ticks: the plain recursion beats setting up IIR filters
+        ub = u[k0 : k1 + 1]
+        drive = ub[:-1] @ sys.g1.T + (ub[1:] - ub[:-1]) @ sys.g2.T
+        states = np.empty((ub.shape[0], s.shape[0]))
+        states[0] = s
+        for i in range(drive.shape[0]):
+            s = sys.phi @ s + drive[i]
+            states[i + 1] = s
         x = states[:, :d]
         f_meas = -(x - x_h[k0 : k1 + 1]) @ stiffness_true.T + f_tremor[k0 : k1 + 1] + noise[k0 : k1 + 1]
         xh_meas = np.mean(x + f_meas @ kinv.T, axis=0)  # x~_h = x + K^-1 f_h
