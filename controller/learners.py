@@ -259,6 +259,29 @@ class PaperILC:
         return state
 
     @staticmethod
+    def gain_estimate(trials) -> float | None:
+        """mu_h^ at the end of step 2 [scaled units], from the trials after the probes.
+
+        Adam's normalised step keeps the iterate oscillating about ``mu_h`` by about the step
+        size, because ``H`` (an integral of ``|f_e|``, with ``f_e`` proportional to
+        ``mu - mu_h``) is V-shaped about its minimum, not quadratic. The estimate is therefore
+        the vertex of ``H ~= a |mu - mu*| + b`` fitted to the trials (least squares in
+        ``a, b``; a search over ``mu*``) — the model the index actually follows.
+        """
+        tr = np.asarray(trials, dtype=float)[2:]
+        if tr.shape[0] < 3:
+            return None
+        x, H = tr[:, 0], tr[:, 1]
+        best_r, best_m = np.inf, None
+        for m in np.linspace(x.min(), x.max(), 400):
+            A = np.stack([np.abs(x - m), np.ones_like(x)], axis=1)
+            coef = np.linalg.lstsq(A, H, rcond=None)[0]
+            r = float(np.sum((A @ coef - H) ** 2))
+            if coef[0] > 0 and r < best_r:
+                best_r, best_m = r, float(m)
+        return best_m
+
+    @staticmethod
     def _estimate(trials, rls: RLSState, lo: float, hi: float, last: float) -> float:
         """eta_h^ at the end of step 1: the minimiser of the fitted quadratic when it is convex
         and inside the trials' range, else the last iterate (Eq. (33))."""

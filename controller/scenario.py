@@ -136,22 +136,38 @@ def parse(scenario: Any) -> Scenario:
                     tuple(demos), warm, scenario)
 
 
-def run(scenario: dict[str, Any]) -> dict[str, Any]:
-    """Run a whole session headless and return the summary (``summary.json``)."""
+def run(scenario: dict[str, Any], *, with_metrics: bool = True) -> dict[str, Any]:
+    """Run a whole session headless and return the summary (``summary.json``).
+
+    Each iteration carries the outcome metrics of :mod:`controller.metrics` (force error,
+    performance indices, movement quality: SPARC, LDLJ, …) and the summary their session view.
+    """
+    from controller.metrics import iteration_metrics, session_metrics
     from controller.session import SessionRun
 
     started = time.perf_counter()
     sc = parse(scenario)
     session = SessionRun(sc)
     iterations = []
-    while session.completed < session.total:
+    sim_s = 0.0
+    attempts = 0
+    while session.completed < session.total and attempts < 3 * session.total:
+        attempts += 1  # a safety halt does not count as an iteration; give up after 3x the plan
         rec = session.run_iteration()
-        rec.pop("traces")
+        tr = rec.pop("traces")
+        sim_s += rec["duration_s"]
+        if with_metrics:
+            rec["metrics"] = iteration_metrics(tr["t_s"], tr["x_m"], tr["f_h_n"], tr["f_d_n"],
+                                               f_true_n=tr["f_true_n"], mass_kg=sc.robot.mass_kg)
         iterations.append(rec)
-    return {
+    summary = {
         "scenario": sc.to_dict(),
         "method": sc.method,
         "iterations": iterations,
         "estimates": session.estimates(),
+        "simulated_s": sim_s,
         "wall_s": time.perf_counter() - started,
     }
+    if with_metrics:
+        summary["metrics"] = session_metrics(iterations)
+    return summary

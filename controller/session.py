@@ -191,9 +191,13 @@ class SessionRun:
         if s["method"] == "paper-ilc":
             out["duration_s"] = s["eta_h"] if s["step"] == 2 else s["eta"]
             if s["step"] == 2:
-                out["gain_m_per_n"] = s["mu"]
-                if s["mu"] < 0:
-                    out["stiffness_n_per_m"] = -1.0 / s["mu"]
+                from controller.learners import PaperILC
+
+                vertex = PaperILC.gain_estimate(s.get("trials", []))
+                mu = s["mu"] if vertex is None else vertex * s["gain_scale"]
+                out["gain_m_per_n"] = mu
+                if mu < 0:
+                    out["stiffness_n_per_m"] = -1.0 / mu
         elif s["method"] == "best" and s.get("K") is not None:
             K = np.asarray(s["K"])
             out["stiffness_n_per_m"] = float(K[0, 0]) if self.task.dims == 1 else K.tolist()

@@ -83,6 +83,40 @@ def _cmd_db(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- export ------------------------------------------------------------------------------------
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from server import migrate
+    from server.db import Database
+    from server.reports.export import session_to_csv, session_to_json
+    from server.reports.render import render_session_report
+    from server.reports.service import session_document
+    from server.sessions.models import TherapySession
+
+    settings = _settings()
+    url = settings.resolved_database_url()
+    migrate.upgrade(url)
+    db = Database.from_url(url)
+    with db.session(write=False) as s:
+        sess = s.get(TherapySession, args.session_id)
+        if sess is None:
+            print(f"phri export: no session {args.session_id}", file=sys.stderr)
+            return 2
+        doc = session_document(s, sess, with_traces=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = f"session-{args.session_id}"
+    (out / f"{stem}.json").write_text(json.dumps(session_to_json(doc)))
+    (out / f"{stem}.csv").write_text(session_to_csv(doc))
+    (out / f"{stem}-report.pdf").write_bytes(render_session_report(doc))
+    print(f"wrote {out / stem}.json, .csv and -report.pdf")
+    return 0
+
+
 # -- create-user -------------------------------------------------------------------------------
 
 
@@ -161,6 +195,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     serve.set_defaults(func=_cmd_serve)
 
+    exp = sub.add_parser("export", help="write a stored session's JSON (full-rate traces), CSV and PDF report")
+    exp.add_argument("session_id", type=int)
+    exp.add_argument("--out", required=True)
+    exp.set_defaults(func=_cmd_export)
     db = sub.add_parser("db", help="database migrations (PHRI_DATABASE_URL, default SQLite in PHRI_DATA_DIR)")
     dbsub = db.add_subparsers(dest="db_command", required=True, metavar="ACTION")
     up = dbsub.add_parser("upgrade", help="migrate to the newest schema (or REVISION)")
