@@ -1,0 +1,83 @@
+"""The live domain's part of the app's lifespan (entered after the session runner starts).
+
+* the :class:`~server.live.bus.StateBus`, subscribed to the runner's events;
+* the :class:`~server.live.pacer.LivePacer` as the runner's ``"realtime"`` pace, with a pool of
+  control-loop processes (as many as the runner has workers; started on first use);
+* viser on ``PHRI_VISER_HOST:PHRI_VISER_PORT`` exactly — start-up fails if that port is taken —
+  and the thread that draws the bus into it (``PHRI_VISER_ENABLED=false`` leaves viser out).
+
+Everything is on ``app.state.live`` (:class:`Live`). On exit: the scene thread and viser stop,
+the runner's ``"realtime"`` pace goes back to what it was, and the loop processes close (a busy
+one when the runner, shut down next, has stopped its iteration).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from dataclasses import dataclass
+from typing import Any
+
+from fastapi import FastAPI
+from starlette.concurrency import run_in_threadpool
+
+from server.live.bus import StateBus
+from server.live.config import LiveSettings
+from server.live.loop import LoopPool
+from server.live.pacer import LivePacer
+
+log = logging.getLogger("phri.live")
+
+
+@dataclass
+class Live:
+    settings: LiveSettings
+    bus: StateBus
+    pacer: LivePacer
+    pool: LoopPool
+    viser: Any | None = None
+    scene: Any | None = None
+    updater: Any | None = None
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+    settings = app.state.settings
+    live_settings: LiveSettings = getattr(app.state, "live_settings", None) or LiveSettings()
+    runner = app.state.runner
+    bus = StateBus()
+    pool = LoopPool(
+        size=settings.runner_workers,
+        spin_s=live_settings.live_spin_s,
+        max_lag_s=live_settings.live_max_lag_s,
+        priority=live_settings.live_priority,
+    )
+    pacer = LivePacer(bus, pool, rest_s=settings.realtime_rest_s)
+    live = Live(live_settings, bus, pacer, pool)
+    unsubscribe = runner.subscribe(bus.on_event)
+    previous = runner.pacers.get("realtime")
+    runner.pacers["realtime"] = pacer
+    if live_settings.live_prewarm:
+        pool.prewarm()
+    try:
+        if live_settings.viser_enabled:
+            from server.live.scene import HmanScene, SceneUpdater, start_viser
+
+            live.viser = await run_in_threadpool(start_viser, settings.viser_host, settings.viser_port)
+            live.scene = HmanScene(live.viser)
+            live.updater = SceneUpdater(live.scene, bus, live_settings.viser_hz)
+            live.updater.start()
+            log.info("3D view (viser) on http://%s:%s/", settings.viser_host, settings.viser_port)
+        app.state.live = live
+        yield
+    finally:
+        app.state.live = None
+        if live.updater is not None:
+            live.updater.stop()
+        if live.viser is not None:
+            await run_in_threadpool(live.viser.stop)
+        if previous is not None:
+            runner.pacers["realtime"] = previous
+        unsubscribe()
+        pool.close()
