@@ -132,8 +132,17 @@ class StateBus:
 
     # -- the pacer ----------------------------------------------------------------------------
     def set_context(
-        self, sid: int, *, pace: str, method: str, mode: str, dims: int, start: np.ndarray,
-        goal: np.ndarray, iteration_s: float, rest_s: float,
+        self,
+        sid: int,
+        *,
+        pace: str,
+        method: str,
+        mode: str,
+        dims: int,
+        start: np.ndarray,
+        goal: np.ndarray,
+        iteration_s: float,
+        rest_s: float,
     ) -> None:
         chord = np.asarray(goal, float) - np.asarray(start, float)
         norm = float(np.linalg.norm(chord))
@@ -155,7 +164,9 @@ class StateBus:
             s.phase, s.phase_until = "resting", time.time() + seconds
             self._bump(s)
 
-    def begin(self, sid: int, index: int, t: np.ndarray, x_h: np.ndarray, x_r: np.ndarray, f_d: np.ndarray) -> None:
+    def begin(
+        self, sid: int, index: int, t: np.ndarray, x_h: np.ndarray, x_r: np.ndarray, f_d: np.ndarray
+    ) -> None:
         """An iteration starts: its plan (full-rate arrays; decimated here)."""
         sl = _decimate(t.shape[0])
         idx = np.r_[np.arange(t.shape[0])[sl], t.shape[0] - 1]
@@ -164,8 +175,13 @@ class StateBus:
             s = self._get(sid)
             f_along = f_d @ s.unit if s.unit is not None else f_d[:, 0]
             s.plan = IterationPlan(
-                index=index, t_s=t[idx], x_h=x_h[idx], x_r=x_r[idx], f_d=f_along[idx],
-                duration_s=float(t[-1] - t[0]), started_at=time.time(),
+                index=index,
+                t_s=t[idx],
+                x_h=x_h[idx],
+                x_r=x_r[idx],
+                f_d=f_along[idx],
+                duration_s=float(t[-1] - t[0]),
+                started_at=time.time(),
             )
             s.iteration, s.phase, s.phase_until = index, "moving", time.time() + float(t[-1] - t[0])
             s.rows, s.rows_iteration, s.tick = [], index, None
@@ -302,7 +318,9 @@ class StateBus:
                 "learned": s.learned,
             }
 
-    def rows_since(self, sid: int, iteration: int | None, cursor: int) -> tuple[int | None, int, list[list[float]]]:
+    def rows_since(
+        self, sid: int, iteration: int | None, cursor: int
+    ) -> tuple[int | None, int, list[list[float]]]:
         """New trace rows: ``(iteration, new_cursor, rows)``; a new iteration restarts at row 0."""
         with self._lock:
             s = self._sessions.get(sid)
@@ -378,8 +396,10 @@ class StateBus:
         fh = f_h @ unit if unit is not None and unit.shape[0] == f_h.shape[1] else f_h[:, 0]
         fd = f_d @ unit if unit is not None and unit.shape[0] == f_d.shape[1] else f_d[:, 0]
         x1 = x[:, 1] if x.shape[1] > 1 else np.zeros(x.shape[0])
-        s.rows = [[float(a), float(b), float(c), float(d), float(e)] for a, b, c, d, e in
-                  zip(t[sl], fh[sl], fd[sl], x[sl, 0], x1[sl], strict=True)]
+        s.rows = [
+            [float(a), float(b), float(c), float(d), float(e)]
+            for a, b, c, d, e in zip(t[sl], fh[sl], fd[sl], x[sl, 0], x1[sl], strict=True)
+        ]
         s.rows_iteration = int(record.get("index", 0))
         s.iteration = s.rows_iteration
 

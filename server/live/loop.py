@@ -294,8 +294,13 @@ class LoopProcess:
     """A long-lived process that paces iterations, one at a time (``spawn``: no inherited threads)."""
 
     def __init__(
-        self, *, spin_s: float = 0.0001, max_lag_s: float = 0.05, ring_rows: int = RING_ROWS,
-        priority: str = "normal", start_timeout_s: float = 60.0,
+        self,
+        *,
+        spin_s: float = 0.0001,
+        max_lag_s: float = 0.05,
+        ring_rows: int = RING_ROWS,
+        priority: str = "normal",
+        start_timeout_s: float = 60.0,
     ) -> None:
         ctx = mp.get_context("spawn")
         self.ring_rows = ring_rows

@@ -86,7 +86,12 @@ class LivePacer:
     """Paces realtime sessions (the runner's ``Pacer`` protocol)."""
 
     def __init__(
-        self, bus: StateBus, pool: LoopPool, *, rest_s: float = 2.0, ingest_hz: float = 100.0,
+        self,
+        bus: StateBus,
+        pool: LoopPool,
+        *,
+        rest_s: float = 2.0,
+        ingest_hz: float = 100.0,
         timing: LoopTiming | None = None,
     ) -> None:
         self.bus = bus
@@ -130,8 +135,13 @@ class LivePacer:
         }
         self.bus.end(sid, loop, learned)
         if stats.over_5ms:
-            log.warning("session %s iteration %s: %d ticks more than 5 ms late (max %.1f ms)",
-                        sid, prep.index, stats.over_5ms, stats.late_max_s * 1e3)
+            log.warning(
+                "session %s iteration %s: %d ticks more than 5 ms late (max %.1f ms)",
+                sid,
+                prep.index,
+                stats.over_5ms,
+                stats.late_max_s * 1e3,
+            )
         return record
 
     def _context(self, sid: int, run: Any) -> None:
@@ -139,8 +149,15 @@ class LivePacer:
         if sc is None:
             return
         self.bus.set_context(
-            sid, pace="realtime", method=sc.method, mode=sc.prescription.mode, dims=sc.dims,
-            start=sc.patient.start, goal=sc.patient.goal, iteration_s=float(sc.iteration_s), rest_s=self.rest_s,
+            sid,
+            pace="realtime",
+            method=sc.method,
+            mode=sc.prescription.mode,
+            dims=sc.dims,
+            start=sc.patient.start,
+            goal=sc.patient.goal,
+            iteration_s=float(sc.iteration_s),
+            rest_s=self.rest_s,
         )
 
     def _pace(
@@ -165,4 +182,3 @@ class LivePacer:
                 return msg[2], msg[3], msg[4]
             if msg[0] == "error":
                 raise LoopError(f"the control loop failed: {msg[2]}")
-

@@ -26,7 +26,9 @@ def _unit(start: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return chord / n if n > 0 else np.eye(chord.shape[0])[0]
 
 
-def force_law(virtual_patient: dict[str, Any], dims: int, mode: str, profile: dict[str, Any]) -> dict[str, Any]:
+def force_law(
+    virtual_patient: dict[str, Any], dims: int, mode: str, profile: dict[str, Any]
+) -> dict[str, Any]:
     """``{t_s, f_d_n, distance_m, peak_n, duration_s}`` of the law over the intended movement."""
     from controller.errors import InputError
     from controller.forces import parse_prescription
@@ -63,4 +65,8 @@ def demonstrations_dmp(demos: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, 
     model = dmp.fit(ts, xs, **DMP_DEFAULTS)
     grid = np.linspace(0.0, model.tau, PREVIEW_POINTS)
     x = dmp.rollout(model, grid)
-    return {"t_s": np.round(grid, 4).tolist(), "x_m": np.round(x, 5).tolist(), "n_basis": DMP_DEFAULTS["n_basis"]}
+    return {
+        "t_s": np.round(grid, 4).tolist(),
+        "x_m": np.round(x, 5).tolist(),
+        "n_basis": DMP_DEFAULTS["n_basis"],
+    }

@@ -43,7 +43,9 @@ web_router = APIRouter(include_in_schema=False)
 
 class ViserInfo(Schema):
     enabled: bool = Field(description="Whether the 3D view runs.")
-    port: int | None = Field(description="Its port on the server's host (an `<iframe>` of `http://host:port/`).")
+    port: int | None = Field(
+        description="Its port on the server's host (an `<iframe>` of `http://host:port/`)."
+    )
 
 
 class LiveConfig(Schema):
@@ -290,4 +292,6 @@ def plotly_js() -> FileResponse:
     path = Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
     if not path.is_file():
         raise NotFound("plotly.min.js is not in the installed plotly package")
-    return FileResponse(path, media_type="text/javascript", headers={"Cache-Control": "public, max-age=86400"})
+    return FileResponse(
+        path, media_type="text/javascript", headers={"Cache-Control": "public, max-age=86400"}
+    )

@@ -76,33 +76,69 @@ class HmanScene:
         w, h = PLATE_M
         cx, cy = w / 2, h / 2
         sc.set_up_direction("+z")
-        sc.add_box("/hman/base", color=(70, 76, 84), dimensions=(w + 0.09, h + 0.08, 0.02),
-                   position=(cx, cy, -0.022))
+        sc.add_box(
+            "/hman/base", color=(70, 76, 84), dimensions=(w + 0.09, h + 0.08, 0.02), position=(cx, cy, -0.022)
+        )
         sc.add_box("/hman/plate", color=(236, 238, 240), dimensions=(w, h, 0.012), position=(cx, cy, -0.006))
-        sc.add_grid("/hman/grid", width=w, height=h, plane="xy", cell_size=0.05, section_size=0.1,
-                    cell_color=(200, 204, 208), section_color=(160, 166, 172), position=(cx, cy, 0.0005),
-                    shadow_opacity=0.0)
+        sc.add_grid(
+            "/hman/grid",
+            width=w,
+            height=h,
+            plane="xy",
+            cell_size=0.05,
+            section_size=0.1,
+            cell_color=(200, 204, 208),
+            section_color=(160, 166, 172),
+            position=(cx, cy, 0.0005),
+            shadow_opacity=0.0,
+        )
         rail_x = (-0.025, w + 0.025)
         for i, x in enumerate(rail_x):
-            sc.add_box(f"/hman/rails/{i}", color=(120, 128, 136), dimensions=(0.016, h + 0.06, 0.02),
-                       position=(x, cy, 0.01))
-        self.carriage = sc.add_box("/hman/carriage", color=(150, 158, 166),
-                                   dimensions=(w + 0.066, 0.014, 0.012), position=(cx, MID_Y, 0.026))
-        self.handle = sc.add_cylinder("/hman/handle", radius=0.016, height=HANDLE_H, color=(40, 44, 52),
-                                      position=(cx, MID_Y, HANDLE_H / 2), wxyz=(1.0, 0.0, 0.0, 0.0))
+            sc.add_box(
+                f"/hman/rails/{i}",
+                color=(120, 128, 136),
+                dimensions=(0.016, h + 0.06, 0.02),
+                position=(x, cy, 0.01),
+            )
+        self.carriage = sc.add_box(
+            "/hman/carriage",
+            color=(150, 158, 166),
+            dimensions=(w + 0.066, 0.014, 0.012),
+            position=(cx, MID_Y, 0.026),
+        )
+        self.handle = sc.add_cylinder(
+            "/hman/handle",
+            radius=0.016,
+            height=HANDLE_H,
+            color=(40, 44, 52),
+            position=(cx, MID_Y, HANDLE_H / 2),
+            wxyz=(1.0, 0.0, 0.0, 0.0),
+        )
         empty = _segments(np.array([[cx, cy], [cx, cy]]), MID_Y, 0.002)
         self.intended = sc.add_line_segments("/paths/intended", empty, INTENDED, thickness=0.004)
         self.reference = sc.add_line_segments("/paths/reference", empty, REFERENCE, thickness=0.004)
         self.learned = sc.add_line_segments("/paths/learned", empty, LEARNED, thickness=0.003)
         for node in (self.intended, self.reference, self.learned):
             node.visible = False
-        self.ref_marker = sc.add_icosphere("/markers/reference", radius=0.008, color=REFERENCE,
-                                           position=(cx, MID_Y, 0.004), visible=False)
-        self.forces = sc.add_arrows("/forces", np.zeros((2, 2, 3), dtype=np.float32),
-                                    np.array([F_MEASURED, F_PRESCRIBED], dtype=np.uint8),
-                                    shaft_radius=0.003, head_radius=0.008, head_length=0.015, visible=False)
-        self.status = sc.add_label("/labels/status", "No session running", position=(0.0, -0.06, 0.0),
-                                   font_screen_scale=1.3, anchor="top-left")
+        self.ref_marker = sc.add_icosphere(
+            "/markers/reference", radius=0.008, color=REFERENCE, position=(cx, MID_Y, 0.004), visible=False
+        )
+        self.forces = sc.add_arrows(
+            "/forces",
+            np.zeros((2, 2, 3), dtype=np.float32),
+            np.array([F_MEASURED, F_PRESCRIBED], dtype=np.uint8),
+            shaft_radius=0.003,
+            head_radius=0.008,
+            head_length=0.015,
+            visible=False,
+        )
+        self.status = sc.add_label(
+            "/labels/status",
+            "No session running",
+            position=(0.0, -0.06, 0.0),
+            font_screen_scale=1.3,
+            anchor="top-left",
+        )
         server.gui.add_markdown(LEGEND)
         self.y0 = MID_Y
         self.dims = 2
@@ -219,8 +255,9 @@ def start_viser(host: str, port: int) -> Any:
         raise ViserPortTaken(
             f"the viser port {port} is in use (viser would have moved to {got}); free it or set PHRI_VISER_PORT"
         )
-    server.gui.configure_theme(show_share_button=False, show_logo=False, control_layout="collapsible",
-                               control_width="medium")
+    server.gui.configure_theme(
+        show_share_button=False, show_logo=False, control_layout="collapsible", control_width="medium"
+    )
     cx, cy = PLATE_M[0] / 2, PLATE_M[1] / 2
     server.initial_camera.up = (0.0, 0.0, 1.0)
     server.initial_camera.look_at = (cx, cy - 0.02, 0.0)

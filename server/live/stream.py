@@ -53,7 +53,8 @@ async def session_events(
     bus.stream_opened()
     try:
         hello = ServerSentEvent(
-            event="hello", retry=RETRY_MS,
+            event="hello",
+            retry=RETRY_MS,
             raw_data=json.dumps({"session_id": session_id, "stream_hz": hz}),
         )
         yield hello
