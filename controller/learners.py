@@ -539,16 +539,16 @@ class Best:
         grid, table = _prior_table(json.dumps(state["prior"]), task.iteration_s)
         return np.stack([np.interp(phase, grid, table[:, d]) for d in range(table.shape[1])], axis=1)
 
-    def _solve(self, task: Task, state, eta: float | None = None):
+    @staticmethod
+    def _arrays(state) -> list[tuple[NDArray[np.float64], ...]]:
+        return [tuple(np.asarray(it[k], dtype=float) for k in ("phase", "x", "f", "w")) for it in state["data"]]
+
+    def _solve(self, task: Task, state, eta: float | None = None, data=None):
         """Weighted LS for (K, zeta) over every stored iteration; returns (K, zeta, residual)."""
         dims, nb = task.dims, state["n_basis"]
         nk = 1 if dims == 1 else 3
         rows, rhs, weights = [], [], []
-        for it in state["data"]:
-            phase = np.asarray(it["phase"])
-            x = np.asarray(it["x"])
-            f = np.asarray(it["f"])
-            w = np.asarray(it["w"])
+        for phase, x, f, w in data if data is not None else self._arrays(state):
             d = x - self._prior(task, state, phase, eta)
             B = _gauss_basis(phase, nb)
             n = phase.shape[0]
@@ -582,27 +582,28 @@ class Best:
 
     def _fit(self, task: Task, state) -> dict[str, Any]:
         state = dict(state)
+        data = self._arrays(state)
         if state["prior"] is None and state["data"]:
             # eta: a bounded 1-D search around the current estimate (profile least squares)
             # the profile residual is not unimodal far from the optimum: grid first, then Brent
             lo, hi = max(0.2, 0.4 * state["eta"]), min(30.0, 2.5 * state["eta"])
             grid = np.geomspace(lo, hi, 41)
-            cost = [self._solve(task, state, e)[2] for e in grid]
+            cost = [self._solve(task, state, e, data)[2] for e in grid]
             k = int(np.argmin(cost))
             res = scipy.optimize.minimize_scalar(
-                lambda e: self._solve(task, state, e)[2],
+                lambda e: self._solve(task, state, e, data)[2],
                 bounds=(grid[max(k - 1, 0)], grid[min(k + 1, grid.shape[0] - 1)]), method="bounded",
                 options={"xatol": 1e-6},
             )
             best_eta, best_cost = (float(res.x), float(res.fun)) if res.fun <= cost[k] else (float(grid[k]), cost[k])
             # Move eta only when the data say so: a likelihood-ratio test against the current
             # estimate (the residual is a weighted mean square; n_eff bins, noise from the fit).
-            current = self._solve(task, state, state["eta"])[2]
+            current = self._solve(task, state, state["eta"], data)[2]
             n_eff = sum(len(it["phase"]) for it in state["data"]) * task.dims
             sigma2 = max(best_cost, 1e-12)
             if current - best_cost > 10.0 * sigma2 * 2 / n_eff:
                 state["eta"] = best_eta
-        K, zeta, _ = self._solve(task, state)
+        K, zeta, _ = self._solve(task, state, None, data)
         w_min = np.linalg.eigvalsh(K).min()
         if w_min < 5.0:  # not identified or implausible: keep the prior stiffness
             K = np.eye(task.dims) * state["K0"]

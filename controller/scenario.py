@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from controller.errors import InputError
+from controller.errors import InputError, SafetyLimitError
 from controller.forces import Prescription, parse_prescription
 from controller.hman import RobotParams
 from controller.learners import get_learner
@@ -151,9 +151,14 @@ def run(scenario: dict[str, Any], *, with_metrics: bool = True) -> dict[str, Any
     iterations = []
     sim_s = 0.0
     attempts = 0
+    aborted = None
     while session.completed < session.total and attempts < 3 * session.total:
-        attempts += 1  # a safety halt does not count as an iteration; give up after 3x the plan
-        rec = session.run_iteration()
+        attempts += 1  # a safety halt does not count as an iteration
+        try:
+            rec = session.run_iteration()
+        except SafetyLimitError as exc:  # repeated halts: the session ends, what it did is kept
+            aborted = str(exc)
+            break
         tr = rec.pop("traces")
         sim_s += rec["duration_s"]
         if with_metrics:
@@ -166,6 +171,7 @@ def run(scenario: dict[str, Any], *, with_metrics: bool = True) -> dict[str, Any
         "iterations": iterations,
         "estimates": session.estimates(),
         "simulated_s": sim_s,
+        "aborted": aborted,
         "wall_s": time.perf_counter() - started,
     }
     if with_metrics:

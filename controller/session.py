@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from controller import plans
-from controller.errors import InputError
+from controller.errors import InputError, SafetyLimitError
 from controller.hman import IterationInputs, IterationResult, IterationStepper, clamp_to_workspace, simulate_iteration
 from controller.learners import Measurement, Plan, Task, get_learner, performance_index
 from controller.scenario import Scenario, parse
@@ -145,8 +145,20 @@ class SessionRun:
     def finish_iteration(self, prep: PreparedIteration, stepper: IterationStepper) -> dict[str, Any]:
         return self._complete(prep, stepper.result())
 
+    #: consecutive safety halts after which the session gives up (the plan keeps breaking the envelope)
+    MAX_CONSECUTIVE_HALTS = 3
+
     def _complete(self, prep: PreparedIteration, res: IterationResult) -> dict[str, Any]:
         record = self._record(prep, res)
+        if res.stopped and res.stop_reason != "stop":
+            self.consecutive_halts = getattr(self, "consecutive_halts", 0) + 1
+            record["consecutive_halts"] = self.consecutive_halts
+            if self.consecutive_halts >= self.MAX_CONSECUTIVE_HALTS:
+                raise SafetyLimitError(
+                    "session", f"the safety supervisor halted {self.consecutive_halts} iterations in a row "
+                    f"({res.stop_reason}); the learner's plan keeps leaving the safe envelope")
+        elif not res.stopped:
+            self.consecutive_halts = 0
         if not res.stopped:
             meas = Measurement(res.time, res.position, res.force_measured, res.force_desired, res.reference,
                                prep.plan.prescribed, False)
