@@ -48,7 +48,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     from server import migrate
     from server.auth.passwords import make_hasher
     from server.db import Database
-    from server.sessions.runner import SessionRunner
+    from server.sessions.compute import ComputePool, pooled_run_factory
+    from server.sessions.runner import SessionRunner, controller_run
     from server.sessions.service import recover_interrupted
 
     settings: Settings = app.state.settings
@@ -63,14 +64,22 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     interrupted = await run_in_threadpool(recover_interrupted, db)
     if interrupted:
         log.warning("sessions interrupted by the last shutdown: %s (POST /sessions/{id}/resume)", interrupted)
+    pool = None
+    run_factory = controller_run
+    if settings.runner_processes:
+        pool = ComputePool(settings.runner_workers, nice=settings.runner_nice)
+        pool.start()
+        run_factory = pooled_run_factory(pool)
     runner = SessionRunner(
         db,
         workers=settings.runner_workers,
         realtime_rest_s=settings.realtime_rest_s,
         shutdown_timeout_s=settings.shutdown_timeout_s,
+        run_factory=run_factory,
     )
     runner.start()
     app.state.runner = runner
+    app.state.compute_pool = pool
     try:
         async with AsyncExitStack() as stack:
             for domain in OPTIONAL_DOMAINS:
@@ -80,6 +89,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
             yield
     finally:
         await run_in_threadpool(runner.shutdown)
+        if pool is not None:
+            pool.shutdown()
         db.dispose()
 
 

@@ -195,7 +195,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     serve.set_defaults(func=_cmd_serve)
 
-    exp = sub.add_parser("export", help="write a stored session's JSON (full-rate traces), CSV and PDF report")
+    exp = sub.add_parser(
+        "export", help="write a stored session's JSON (full-rate traces), CSV and PDF report"
+    )
     exp.add_argument("session_id", type=int)
     exp.add_argument("--out", required=True)
     exp.set_defaults(func=_cmd_export)
@@ -222,14 +224,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _register_controller(sub: Any) -> None:
-    # controller.cli (simulate, reproduce, bench) is being written; register it once it exists.
-    try:
-        import controller.cli as controller_cli
-    except ImportError as exc:
-        if exc.name != "controller.cli":
-            raise
-        return
-    controller_cli.register(sub)
+    from controller.cli import register  # simulate, reproduce, bench, export (imports lazily itself)
+
+    register(sub)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

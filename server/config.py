@@ -15,6 +15,7 @@ variable                   meaning                                              
 ``PHRI_TOKEN_TTL_MINUTES`` lifetime of a login token                                   ``480``
 ``PHRI_MIGRATE_ON_START``  apply Alembic migrations when the app starts                ``true``
 ``PHRI_RUNNER_WORKERS``    sessions simulated at the same time                         ``1``
+``PHRI_RUNNER_PROCESSES``  simulate in worker processes (false: in a server thread)    ``true``
 =========================  ==========================================================  =====================
 """
 
@@ -51,6 +52,13 @@ class Settings(BaseSettings):
     token_ttl_minutes: int = Field(default=480, ge=1, le=7 * 24 * 60, description="Login token lifetime.")
     migrate_on_start: bool = Field(default=True, description="Apply migrations to head at start-up.")
     runner_workers: int = Field(default=1, ge=1, le=16, description="Sessions simulated concurrently.")
+    runner_processes: bool = Field(
+        default=True,
+        description="Simulate in worker processes (keeps the web server responsive); false: in a thread.",
+    )
+    runner_nice: int = Field(
+        default=10, ge=0, le=19, description="Niceness of the simulation processes (web requests go first)."
+    )
     realtime_rest_s: float = Field(
         default=0.0, ge=0.0, le=60.0, description="Pause between iterations of a realtime session [s]."
     )

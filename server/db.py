@@ -5,8 +5,9 @@
 * SQLite: ``journal_mode=WAL``, ``foreign_keys=ON`` and a busy timeout on every connection;
   SQLAlchemy, not the ``sqlite3`` driver, emits ``BEGIN`` (the SQLAlchemy documentation's recipe
   for correct SAVEPOINT and transactional DDL), and transactions that will write begin with
-  ``BEGIN IMMEDIATE`` so two writers queue on the busy timeout instead of failing with
-  "database is locked" when one upgrades a read lock.
+  ``BEGIN IMMEDIATE`` (a deferred one that reads first can fail at once with "database is
+  locked" when it upgrades to write); writers of this process queue on a lock, not on SQLite's
+  polling busy handler.
 * Arrays are stored as ``np.save`` bytes (:class:`NDArray`, :class:`ArrayBundle`): compact and
   read back bit-exact.
 """
@@ -14,6 +15,7 @@
 from __future__ import annotations
 
 import io
+import threading
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from datetime import UTC, datetime
@@ -34,6 +36,7 @@ NAMING_CONVENTION = {
 }
 
 SQLITE_BUSY_TIMEOUT_MS = 10_000
+_WRITE_LOCK_HELD = "phri_sqlite_write_lock"
 
 
 class Base(DeclarativeBase):
@@ -148,10 +151,35 @@ def make_engine(url: str, *, sqlite_foreign_keys: bool = True, **kwargs: Any) ->
         cur.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable across application crashes
         cur.close()
 
+    # One writer at a time in this process, queued on a lock instead of in SQLite's busy handler
+    # (which polls with sleeps of up to 100 ms and starves unlucky writers under contention).
+    # Other processes (a CLI next to the server) still wait on the busy timeout.
+    write_lock = threading.Lock()
+
+    def _release(info: dict[str, Any]) -> None:
+        if info.pop(_WRITE_LOCK_HELD, False):
+            write_lock.release()
+
     @event.listens_for(engine, "begin")
     def _sqlite_on_begin(conn: Any) -> None:
         mode = conn.get_execution_options().get("sqlite_begin", "DEFERRED")
-        conn.exec_driver_sql(f"BEGIN {mode}")
+        if mode == "IMMEDIATE":
+            write_lock.acquire()
+            conn.info[_WRITE_LOCK_HELD] = True
+        try:
+            conn.exec_driver_sql(f"BEGIN {mode}")
+        except BaseException:
+            _release(conn.info)
+            raise
+
+    @event.listens_for(engine, "commit")
+    @event.listens_for(engine, "rollback")
+    def _sqlite_on_end(conn: Any) -> None:
+        _release(conn.info)  # just before COMMIT/ROLLBACK: the next writer's BEGIN waits a moment at most
+
+    @event.listens_for(engine, "checkin")
+    def _sqlite_on_checkin(dbapi_connection: Any, connection_record: Any) -> None:
+        _release(connection_record.info)  # a connection invalidated mid-transaction
 
     return engine
 

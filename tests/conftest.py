@@ -154,6 +154,7 @@ def make_settings(db_url: str, data_dir: Path, **overrides: Any) -> Any:
         argon2_memory_kib=8,
         argon2_parallelism=1,
         shutdown_timeout_s=2.0,
+        runner_processes=False,  # a thread starts at once; tests that ask for it run the process pool
     )
     values.update(overrides)
     return Settings(**values)
@@ -164,13 +165,25 @@ def settings(db_url: str, tmp_path: Path) -> Any:
     return make_settings(db_url, tmp_path / "data")
 
 
+def build_app(settings: Any) -> Any:
+    """The app, without the viser 3D view (these tests do not look at it; two apps would share its port)."""
+    import importlib.util
+
+    from server.app import create_app
+
+    app = create_app(settings)
+    if importlib.util.find_spec("server.live.config") is not None:
+        from server.live.config import LiveSettings
+
+        app.state.live_settings = LiveSettings(viser_enabled=False)
+    return app
+
+
 @pytest.fixture
 def client(settings: Any) -> Iterator[Any]:
     from fastapi.testclient import TestClient
 
-    from server.app import create_app
-
-    with TestClient(create_app(settings)) as c:
+    with TestClient(build_app(settings)) as c:
         yield c
 
 

@@ -56,11 +56,10 @@ def test_schema_diff_notices_a_model_the_migrations_lack(empty_database_url: str
 def test_app_start_migrates_an_empty_database(empty_database_url: str, tmp_path) -> None:
     from fastapi.testclient import TestClient
 
-    from server.app import create_app
-    from tests.conftest import make_settings
+    from tests.conftest import build_app, make_settings
 
     settings = make_settings(empty_database_url, tmp_path, migrate_on_start=True)
-    with TestClient(create_app(settings)) as c:
+    with TestClient(build_app(settings)) as c:
         assert c.get("/api/v1/health").status_code == 200
     assert migrate.current_revision(empty_database_url) == migrate.head_revision()
 

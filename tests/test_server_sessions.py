@@ -16,8 +16,7 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from server.app import create_app
-from tests.conftest import FINAL, GatedPacer, assert_error, make_settings
+from tests.conftest import FINAL, GatedPacer, assert_error, build_app, make_settings
 
 
 def _setup(api) -> tuple[dict[str, str], int, int]:
@@ -100,7 +99,7 @@ def test_killed_server_restarts_with_completed_iterations_and_resumes_exactly(ap
     assert before["status"] == "running"
 
     # "Kill": the first app never shuts down; a new process starts on the same database.
-    with TestClient(create_app(settings)) as restarted:
+    with TestClient(build_app(settings)) as restarted:
         r = restarted.get(f"/api/v1/sessions/{s['id']}", headers=h)
         assert r.status_code == 200
         after = r.json()
@@ -128,7 +127,7 @@ def test_killed_server_restarts_with_completed_iterations_and_resumes_exactly(ap
 def test_shutdown_marks_a_running_session_interrupted(api, settings) -> None:
     h, pid, rxid = _setup(api)
     with TestClient(
-        create_app(make_settings(settings.database_url, settings.data_dir, shutdown_timeout_s=0.2))
+        build_app(make_settings(settings.database_url, settings.data_dir, shutdown_timeout_s=0.2))
     ) as c1:
         gate = GatedPacer(allow=1)
         c1.app.state.runner.pacers["fast"] = gate
@@ -236,3 +235,71 @@ def test_every_method_runs_through_the_api(api, method) -> None:
     done = api.wait(h, s["id"])
     assert done["status"] == "completed", done["error"]
     assert done["method"] == method and len(done["iterations"]) == 2
+
+
+# -- the production set-up: the simulation in worker processes ----------------------------------
+
+
+@pytest.fixture
+def pool_api(db_url, tmp_path):
+    from tests.conftest import Api
+
+    with TestClient(build_app(make_settings(db_url, tmp_path / "data", runner_processes=True))) as c:
+        yield Api(c)
+
+
+def test_process_pool_runs_sessions_identically_to_the_core(pool_api) -> None:
+    from controller.session import SessionRun
+
+    api = pool_api
+    h, pid, rxid = _setup(api)
+    s = api.start_session(h, pid, rxid, iterations=3, seed=5)
+    done = api.wait(h, s["id"])
+    assert done["status"] == "completed", done["error"]
+    direct = SessionRun({**done["scenario"], "demonstration_data": []})
+    for it in done["iterations"]:
+        rec = direct.run_iteration()
+        assert (it["performance_index"], it["true_force_error_rms_n"]) == (
+            rec["performance_index"],
+            rec["true_force_error_rms_n"],
+        )
+    tr = api.client.get(f"/api/v1/patients/{pid}/trajectories", headers=h).json()["items"][0]
+    assert tr["x_m"] == direct.learned_trajectory()["x_m"]
+
+
+def test_process_pool_stop_and_resume(pool_api) -> None:
+    api = pool_api
+    h, pid, rxid = _setup(api)
+    gate = GatedPacer(allow=1)
+    api.app.state.runner.pacers["fast"] = gate
+    s = api.start_session(h, pid, rxid, iterations=3)
+    assert gate.blocked.wait(60)
+    api.client.post(f"/api/v1/sessions/{s['id']}/stop", headers=h)
+    gate.release()
+    assert api.wait(h, s["id"])["status"] == "stopped"
+    api.client.post(f"/api/v1/sessions/{s['id']}/resume", headers=h)
+    done = api.wait(h, s["id"])
+    assert done["status"] == "completed" and [i["index"] for i in done["iterations"]] == [1, 2, 3]
+
+
+def test_a_dead_simulation_process_interrupts_the_session_and_it_resumes(pool_api) -> None:
+    import os
+    import signal
+
+    api = pool_api
+    h, pid, rxid = _setup(api)
+    gate = GatedPacer(allow=1)
+    api.app.state.runner.pacers["fast"] = gate
+    s = api.start_session(h, pid, rxid, iterations=3)
+    assert gate.blocked.wait(60)
+    pool = api.app.state.compute_pool
+    for proc in list(pool._pool._processes.values()):  # kill the worker, as the OOM killer would
+        os.kill(proc.pid, signal.SIGKILL)
+    time.sleep(0.5)
+    gate.release()
+    broken = api.wait(h, s["id"])
+    assert broken["status"] == "interrupted" and "simulation process" in broken["error"]
+    assert broken["completed_iterations"] == 1
+    assert api.client.post(f"/api/v1/sessions/{s['id']}/resume", headers=h).status_code == 202
+    done = api.wait(h, s["id"])
+    assert done["status"] == "completed" and done["error"] is None and len(done["iterations"]) == 3

@@ -2,7 +2,7 @@
 
 Revision ID: 0001
 Revises:
-Create Date: 2026-12-13 09:07:06.534085
+Create Date: 2026-12-13 09:24:10.911066
 """
 
 from collections.abc import Sequence
@@ -260,7 +260,7 @@ def upgrade() -> None:
         sa.Column("parameters", sa.JSON(), nullable=False),
         sa.Column("stopped", sa.Boolean(), nullable=False),
         sa.Column("traces", sa.LargeBinary(), nullable=False),
-        sa.Column("learner_state", sa.JSON(), nullable=False),
+        sa.Column("learner_state", sa.JSON(), nullable=True),
         sa.Column("created_at", sa.DateTime(timezone=True), nullable=False),
         sa.ForeignKeyConstraint(
             ["session_id"],

@@ -58,7 +58,7 @@ class TherapySession(Base):
 
 
 class SessionIteration(Base):
-    """One completed iteration: the fields of ``summary.json``, the traces, the learner's state after it."""
+    """One completed iteration: the fields of ``summary.json`` and the full-rate traces."""
 
     __tablename__ = "session_iterations"
     __table_args__ = (UniqueConstraint("session_id", "index"),)
@@ -74,5 +74,7 @@ class SessionIteration(Base):
     parameters: Mapped[dict[str, Any]] = mapped_column(JSON)
     stopped: Mapped[bool] = mapped_column(default=False)
     traces: Mapped[dict[str, np.ndarray]] = mapped_column(ArrayBundle, deferred=True)
-    learner_state: Mapped[dict[str, Any]] = mapped_column(JSON, deferred=True)
+    # The learner's state after this iteration, kept on the newest iteration only (a resume needs
+    # no other, and a learner's state may grow with every iteration it has seen).
+    learner_state: Mapped[dict[str, Any] | None] = mapped_column(JSON, deferred=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)

@@ -31,7 +31,7 @@ RunnerDep = Annotated[SessionRunner, Depends(get_runner)]
     summary="Start a session; the session runner runs it in the background",
 )
 def create_session(body: SessionCreate, db: DbDep, user: CurrentUser, runner: RunnerDep) -> SessionDetail:
-    sess = service.create(db, user, body, runner.run_factory)
+    sess = service.create(db, user, body)
     runner.submit(sess.id)
     return service.to_detail(db, sess)
 

@@ -11,9 +11,11 @@ One :class:`SessionRunner` per app, made in the lifespan. A session goes
 * **Fenced.** A claim increments ``sessions.attempt``; every write is conditional on that attempt
   and on ``status = 'running'``, so a runner that lost its session (an app restarted beside it,
   or a shutdown that gave up waiting) can never write into it again.
-* **Pluggable pacing.** ``runner.pacers[pace]`` runs one iteration; the live-session work replaces
-  ``"realtime"`` with a 1 kHz wall-clock stepper. The stop event is checked between iterations
-  and handed to the pacer so it can stop within one.
+* **Pluggable pacing.** ``runner.pacers[pace]`` runs one iteration; the live domain replaces
+  ``"realtime"`` with its 1 kHz wall-clock stepper. The stop event is checked between iterations
+  and handed to the pacer so it can stop within one. ``fast`` sessions are computed in worker
+  processes (:mod:`server.sessions.compute`); ``realtime`` ones keep their ``SessionRun`` here,
+  since their pacer steps it in its own control-loop process.
 * **Observable.** ``subscribe(fn)`` receives a :class:`RunnerEvent` for every status change and
   every completed iteration (with full traces); the live state bus subscribes here. A listener
   that raises is logged and never disturbs the loop.
@@ -27,6 +29,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from concurrent.futures import wait as wait_futures
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -136,9 +139,13 @@ class SessionRunner:
         realtime_rest_s: float = 0.0,
         shutdown_timeout_s: float = 5.0,
         run_factory: RunFactory = controller_run,
+        realtime_run_factory: RunFactory = controller_run,
     ) -> None:
         self.db = db
         self.run_factory = run_factory
+        # A realtime session's run stays in this process: its pacer plans each iteration here and
+        # steps it in a control-loop process of its own (server.live).
+        self.realtime_run_factory = realtime_run_factory
         self.shutdown_timeout_s = shutdown_timeout_s
         self.pacers: dict[str, Pacer] = {"fast": FastPacer(), "realtime": RealtimePacer(realtime_rest_s)}
         self._workers = workers
@@ -223,6 +230,14 @@ class SessionRunner:
             self._loop(claim, job.stop)
         except _Fenced:
             log.warning("session %s: taken over elsewhere; this runner stops writing to it", session_id)
+        except BrokenProcessPool:
+            # The worker died (killed, out of memory): like a crash, the stored iterations and
+            # learner state are intact, so the session can resume.
+            log.error("session %s: the simulation process died", session_id)
+            if claim is not None:
+                self._end(
+                    claim, "interrupted", "the simulation process stopped unexpectedly; resume the session"
+                )
         except Exception as exc:
             log.exception("session %s failed", session_id)
             if claim is not None:
@@ -235,7 +250,8 @@ class SessionRunner:
         from controller.errors import InputError
 
         try:
-            run = self.run_factory(claim.scenario, claim.learner_state)
+            factory = self.realtime_run_factory if claim.pace == "realtime" else self.run_factory
+            run = factory(claim.scenario, claim.learner_state)
         except InputError as exc:
             self._fail(claim, exc)
             return
@@ -244,11 +260,18 @@ class SessionRunner:
                 f"the learner state resumes after {run.completed} iterations but {claim.completed} are stored"
             )
         pacer = self.pacers.get(claim.pace) or self.pacers["fast"]
+        note = None
         while run.completed < run.total and not stop.is_set():
             record = pacer.run_iteration(run, stop)
             if record.get("stopped"):
                 # Cut short within the iteration: the learner did not learn from it and it is not a
                 # completed iteration (a resume runs it again), so it is not stored.
+                if not stop.is_set():  # not asked for: the robot's own safety stop
+                    note = (
+                        f"halted by the robot's safety limit ({record.get('stop_reason') or 'unknown'}) "
+                        f"during iteration {record.get('index')}; that iteration is not kept"
+                    )
+                    log.warning("session %s: %s", claim.session_id, note)
                 break
             if self._persist(claim, record, run.learner_state()):
                 stop.set()  # a stop was requested through the database
@@ -260,7 +283,7 @@ class SessionRunner:
             status = "interrupted"
         else:
             status = "stopped"
-        self._finish(claim, status, run)
+        self._finish(claim, status, run, note)
 
     # -- database steps, each its own transaction --------------------------------------------
     def _claim(self, session_id: int) -> _Claim | None:
@@ -268,23 +291,21 @@ class SessionRunner:
             sess = s.get(TherapySession, session_id)
             if sess is None or sess.status != "queued":
                 return None
-            sess.status = "running"
-            sess.attempt += 1
-            sess.started_at = sess.started_at or utcnow()
-            sess.finished_at = None
             last = s.execute(
                 select(SessionIteration.learner_state)
                 .where(SessionIteration.session_id == session_id)
                 .order_by(SessionIteration.index.desc())
                 .limit(1)
             ).scalar_one_or_none()
-            scenario = dict(sess.scenario)
-            demos = sess.demonstrations or {}
-            n = len(demos) // 2
-            scenario["demonstration_data"] = [
-                {"t_s": demos[f"t_s_{i}"].tolist(), "x_m": demos[f"x_m_{i}"].tolist()} for i in range(n)
-            ]
-            return _Claim(
+            if sess.completed_iterations > 0 and last is None:
+                sess.status, sess.finished_at = "failed", utcnow()
+                sess.error = "no stored learner state to resume from"
+                return None
+            sess.status = "running"
+            sess.attempt += 1
+            sess.started_at = sess.started_at or utcnow()
+            sess.finished_at = None
+            claim = _Claim(
                 session_id=sess.id,
                 patient_id=sess.patient_id,
                 prescription_id=sess.prescription_id,
@@ -293,9 +314,15 @@ class SessionRunner:
                 pace=sess.pace,
                 total=sess.iterations,
                 completed=sess.completed_iterations,
-                scenario=scenario,
+                scenario=dict(sess.scenario),
                 learner_state=last,
             )
+            demos = sess.demonstrations or {}
+        claim.scenario["demonstration_data"] = [
+            {"t_s": demos[f"t_s_{i}"].tolist(), "x_m": demos[f"x_m_{i}"].tolist()}
+            for i in range(len(demos) // 2)
+        ]
+        return claim
 
     def _owned(self, claim: _Claim) -> Any:
         return (
@@ -314,6 +341,15 @@ class SessionRunner:
             )
             if res.rowcount != 1:
                 raise _Fenced
+            # only the newest iteration keeps the learner's state
+            s.execute(
+                update(SessionIteration)
+                .where(
+                    SessionIteration.session_id == claim.session_id,
+                    SessionIteration.learner_state.is_not(None),
+                )
+                .values(learner_state=None)
+            )
             s.add(
                 SessionIteration(
                     session_id=claim.session_id,
@@ -325,22 +361,27 @@ class SessionRunner:
                 s.scalar(select(TherapySession.stop_requested).where(TherapySession.id == claim.session_id))
             )
 
-    def _finish(self, claim: _Claim, status: str, run: SessionRunLike) -> None:
+    def _finish(self, claim: _Claim, status: str, run: SessionRunLike, note: str | None = None) -> None:
         from server.trajectories import service as trajectories
 
+        learned = (
+            run.learned_trajectory() if status in ("completed", "stopped") and claim.completed > 0 else None
+        )
         with self.db.transaction() as s:
             res = s.execute(
-                update(TherapySession).where(self._owned(claim)).values(status=status, finished_at=utcnow())
+                update(TherapySession)
+                .where(self._owned(claim))
+                .values(status=status, finished_at=utcnow(), error=note)
             )
             if res.rowcount != 1:
                 raise _Fenced
-            if status in ("completed", "stopped") and claim.completed > 0:
+            if learned is not None:
                 trajectories.save_learned(
                     s,
                     patient_id=claim.patient_id,
                     prescription_id=claim.prescription_id,
                     session_id=claim.session_id,
-                    learned=run.learned_trajectory(),
+                    learned=learned,
                 )
         self._event("status", claim, status)
 
@@ -351,14 +392,17 @@ class SessionRunner:
             message = f"{exc.field}: {exc.message}"
         else:
             message = f"internal error ({type(exc).__name__}); see the server log"
+        self._end(claim, "failed", message)
+
+    def _end(self, claim: _Claim, status: str, message: str) -> None:
         with self.db.transaction() as s:
             res = s.execute(
                 update(TherapySession)
                 .where(self._owned(claim))
-                .values(status="failed", error=message, finished_at=utcnow())
+                .values(status=status, error=message, finished_at=utcnow())
             )
         if res.rowcount == 1:
-            self._event("status", claim, "failed")
+            self._event("status", claim, status)
 
     def _mark_interrupted(self, session_id: int, attempt: int | None) -> None:
         try:

@@ -65,7 +65,9 @@ class SessionRead(Schema):
     iterations_planned: int = Field(description="The `iterations` the session was created with.")
     completed_iterations: int
     stop_requested: bool
-    error: str | None = Field(description="Why the session failed.")
+    error: str | None = Field(
+        description="Why the session failed, or why the robot halted it (a safety limit) before it completed."
+    )
     learner_options: dict[str, Any]
     warm_start_trajectory_id: int | None = Field(description="The learned trajectory it started from.")
     created_by_id: int | None

@@ -20,7 +20,6 @@ from server.patients import service as patients
 from server.patients.models import Patient
 from server.prescriptions.models import Prescription
 from server.sessions.models import ACTIVE_STATUSES, SessionIteration, TherapySession
-from server.sessions.runner import RunFactory
 from server.sessions.schemas import IterationDetail, IterationRead, SessionCreate, SessionDetail, SessionRead
 from server.trajectories import service as trajectories
 
@@ -65,9 +64,11 @@ def build_scenario(
     return scenario, bundle, warm.id if warm is not None else None
 
 
-def _validate(run_factory: RunFactory, scenario: dict[str, Any], bundle: dict[str, np.ndarray]) -> None:
-    """Build the learner once, so a scenario the core refuses is a 422 now, not a failed session later."""
+def _validate(scenario: dict[str, Any], bundle: dict[str, np.ndarray]) -> None:
+    """Build the learner once (here: about a millisecond), so a scenario the core refuses is a 422
+    now, not a failed session later."""
     from controller.errors import InputError
+    from controller.session import SessionRun
 
     full = dict(scenario)
     full["demonstration_data"] = [
@@ -75,12 +76,12 @@ def _validate(run_factory: RunFactory, scenario: dict[str, Any], bundle: dict[st
         for i in range(len(bundle) // 2)
     ]
     try:
-        run_factory(full, None)
+        SessionRun(full)
     except InputError as exc:
         raise ValidationFailed(_api_field(exc.field), exc.message) from exc
 
 
-def create(db: Session, user: User, data: SessionCreate, run_factory: RunFactory) -> TherapySession:
+def create(db: Session, user: User, data: SessionCreate) -> TherapySession:
     try:
         patient = patients.get_patient(db, user, data.patient_id)
     except NotFound as exc:
@@ -92,7 +93,7 @@ def create(db: Session, user: User, data: SessionCreate, run_factory: RunFactory
         )
     seed = data.seed if data.seed is not None else secrets.randbits(32)
     scenario, bundle, warm_id = build_scenario(db, patient, prescription, data, seed)
-    _validate(run_factory, scenario, bundle)
+    _validate(scenario, bundle)
     sess = TherapySession(
         patient_id=patient.id,
         prescription_id=prescription.id,

@@ -1,0 +1,399 @@
+"""How fast the clinic API answers, on SQLite and on PostgreSQL (a figure, not a timed test).
+
+For each backend it starts ``phri serve`` (uvicorn, one worker) in its own process on loopback,
+against a fresh database, and drives it with concurrent HTTP clients:
+
+1. **reads**, closed loop: ``--clients`` clients each send the next read as soon as the last answered
+   (patient list, one patient, a session with its iterations, health);
+2. **session creation**: ``POST /sessions`` from ``--clients`` clients (each one also queues a
+   1-iteration session for the runner);
+3. **reads at a fixed 100 requests/s while a session runs** — open loop, latency measured from each
+   request's scheduled send time (no coordinated omission), while the runner simulates a long
+   2-D session in the server. Target: p99 < 50 ms.
+
+Run: ``python -m benchmarks.bench_api [--backends sqlite,postgresql] [--seconds 5]``.
+PostgreSQL is reached at ``PHRI_BENCH_POSTGRES_URL`` (default ``postgresql+psycopg://postgres@127.0.0.1:5432/test``);
+a temporary database is created there and dropped afterwards.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from collections.abc import Awaitable, Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+PG_URL = os.environ.get("PHRI_BENCH_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
+PASSWORD = "benchmark-password"
+TARGET_P99_MS = 50.0
+
+
+@dataclass(frozen=True)
+class Stats:
+    label: str
+    n: int
+    errors: int
+    seconds: float
+    latencies_ms: np.ndarray
+
+    @property
+    def rate(self) -> float:
+        return self.n / self.seconds if self.seconds > 0 else float("nan")
+
+    def pct(self, q: float) -> float:
+        return float(np.percentile(self.latencies_ms, q)) if self.latencies_ms.size else float("nan")
+
+    def row(self) -> str:
+        return (
+            f"{self.label:<44} {self.n:>6} {self.errors:>4} {self.rate:>9.1f} {self.pct(50):>8.1f} "
+            f"{self.pct(99):>8.1f} {self.latencies_ms.max(initial=0):>8.1f}"
+        )
+
+
+HEADER = f"{'':<44} {'n':>6} {'err':>4} {'req/s':>9} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}"
+
+
+# -- databases and the server process ----------------------------------------------------------
+
+
+@contextmanager
+def _database(backend: str, tmp: Path) -> Iterator[str]:
+    if backend == "sqlite":
+        yield f"sqlite:///{tmp / 'bench.db'}"
+        return
+    import psycopg
+    from sqlalchemy.engine import make_url
+
+    u = make_url(PG_URL)
+    name = f"phri_bench_{uuid.uuid4().hex[:8]}"
+    admin = dict(
+        host=u.host or "127.0.0.1",
+        port=u.port or 5432,
+        user=u.username or "postgres",
+        password=u.password,
+        dbname=u.database or "postgres",
+        autocommit=True,
+    )
+    with psycopg.connect(**admin) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    try:
+        yield u.set(database=name).render_as_string(hide_password=False)
+    finally:
+        with psycopg.connect(**admin) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+def _seed(url: str, data_dir: Path) -> None:
+    """Accounts and two patients with a prescription each, written straight into the database."""
+    from server import migrate
+    from server.auth import service as accounts
+    from server.auth.schemas import UserCreate
+    from server.config import Settings
+    from server.db import Database
+    from server.patients import service as patients
+    from server.patients.schemas import PatientCreate
+    from server.prescriptions import service as prescriptions
+    from server.prescriptions.schemas import PrescriptionCreate
+
+    migrate.upgrade(url)
+    settings = Settings(database_url=url, data_dir=data_dir)
+    from server.auth.passwords import make_hasher
+
+    db = Database.from_url(url)
+    try:
+        with db.session() as s:
+            user = accounts.create_user(
+                s,
+                make_hasher(settings),
+                None,
+                UserCreate(username="bench", password=PASSWORD, role="therapist"),
+            )
+            for code, body in (
+                ("B-1D", {"dims": 1, "virtual_patient": {"stiffness_n_per_m": 100.0, "sensor_noise_n": 0.5}}),
+                (
+                    "B-2D",
+                    {
+                        "dims": 2,
+                        "virtual_patient": {
+                            "stiffness_n_per_m": [[150.0, 30.0], [30.0, 80.0]],
+                            "sensor_noise_n": 0.5,
+                        },
+                    },
+                ),
+            ):
+                p = patients.create_patient(s, user, PatientCreate(code=code, **body))
+                prescriptions.create(
+                    s,
+                    user,
+                    p,
+                    PrescriptionCreate.model_validate(
+                        {
+                            "name": "assist",
+                            "mode": "assistive",
+                            "profile": {"kind": "sine", "amplitude_n": 5.0, "omega_rad_s": 1.5707963},
+                        }
+                    ),
+                )
+    finally:
+        db.dispose()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextmanager
+def _server(url: str, data_dir: Path) -> Iterator[str]:
+    port = _free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PHRI_")}
+    env.update(
+        PYTHONPATH=str(ROOT), PHRI_DATABASE_URL=url, PHRI_DATA_DIR=str(data_dir), PHRI_SECRET_KEY="bench"
+    )
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "serve",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+        ],
+        env=env,
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+    )
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                if httpx.get(f"{base}/api/v1/health", timeout=2).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError("phri serve did not start")
+            time.sleep(0.1)
+        yield base
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+# -- load --------------------------------------------------------------------------------------
+
+
+async def _timed(
+    client: httpx.AsyncClient, method: str, path: str, **kw: Any
+) -> tuple[float, bool, httpx.Response | None]:
+    t0 = time.perf_counter()
+    try:
+        r = await client.request(method, path, **kw)
+        ok = r.status_code < 400
+    except httpx.HTTPError:
+        r, ok = None, False
+    return (time.perf_counter() - t0) * 1000.0, ok, r
+
+
+async def closed_loop(
+    label: str,
+    clients: Sequence[httpx.AsyncClient],
+    seconds: float,
+    request: Callable[[httpx.AsyncClient, int], Awaitable[tuple[float, bool, Any]]],
+    max_requests: int | None = None,
+) -> Stats:
+    lat: list[float] = []
+    errors = 0
+    counter = 0
+    deadline = time.perf_counter() + seconds
+
+    async def worker(c: httpx.AsyncClient) -> None:
+        nonlocal errors, counter
+        while time.perf_counter() < deadline and (max_requests is None or counter < max_requests):
+            counter += 1
+            ms, ok, _ = await request(c, counter)
+            lat.append(ms)
+            errors += not ok
+
+    t0 = time.perf_counter()
+    await asyncio.gather(*(worker(c) for c in clients))
+    return Stats(label, len(lat), errors, time.perf_counter() - t0, np.asarray(lat))
+
+
+async def open_loop(
+    label: str,
+    clients: Sequence[httpx.AsyncClient],
+    rate_hz: float,
+    seconds: float,
+    request: Callable[[httpx.AsyncClient, int], Awaitable[tuple[float, bool, Any]]],
+) -> Stats:
+    """Requests scheduled at a fixed rate; each latency counts from its scheduled send time."""
+    n = int(rate_hz * seconds)
+    lat = np.zeros(n)
+    ok = np.ones(n, dtype=bool)
+    t0 = time.perf_counter() + 0.05
+
+    async def one(i: int) -> None:
+        scheduled = t0 + i / rate_hz
+        await asyncio.sleep(max(0.0, scheduled - time.perf_counter()))
+        _, good, _ = await request(clients[i % len(clients)], i)
+        lat[i] = (time.perf_counter() - scheduled) * 1000.0
+        ok[i] = good
+
+    await asyncio.gather(*(one(i) for i in range(n)))
+    return Stats(label, n, int((~ok).sum()), seconds, lat)
+
+
+async def _bench_backend(base: str, n_clients: int, seconds: float) -> list[Stats]:
+    limits = httpx.Limits(max_connections=1, max_keepalive_connections=1)
+    async with httpx.AsyncClient(base_url=base, timeout=30) as c0:
+        r = await c0.post("/api/v1/auth/login", json={"username": "bench", "password": PASSWORD})
+        r.raise_for_status()
+        auth = {"Authorization": f"Bearer {r.json()['access_token']}"}
+        patients = (await c0.get("/api/v1/patients", headers=auth)).json()["items"]
+        by_code = {p["code"]: p["id"] for p in patients}
+        rx = {
+            code: (await c0.get(f"/api/v1/patients/{pid}/prescriptions", headers=auth)).json()["items"][0][
+                "id"
+            ]
+            for code, pid in by_code.items()
+        }
+        # a stored session with a few iterations to read back
+        r = await c0.post(
+            "/api/v1/sessions",
+            headers=auth,
+            json={
+                "patient_id": by_code["B-1D"],
+                "prescription_id": rx["B-1D"],
+                "method": "best",
+                "iterations": 5,
+            },
+        )
+        sid = r.json()["id"]
+        while (await c0.get(f"/api/v1/sessions/{sid}", headers=auth)).json()["status"] in (
+            "queued",
+            "running",
+        ):
+            await asyncio.sleep(0.05)
+
+    pid = by_code["B-1D"]
+    reads = ["/api/v1/patients", f"/api/v1/patients/{pid}", f"/api/v1/sessions/{sid}", "/api/v1/health"]
+
+    async def read(c: httpx.AsyncClient, i: int) -> tuple[float, bool, Any]:
+        return await _timed(c, "GET", reads[i % len(reads)], headers=auth)
+
+    async def create(c: httpx.AsyncClient, i: int) -> tuple[float, bool, Any]:
+        return await _timed(
+            c,
+            "POST",
+            "/api/v1/sessions",
+            headers=auth,
+            json={
+                "patient_id": pid,
+                "prescription_id": rx["B-1D"],
+                "method": "best",
+                "iterations": 1,
+                "seed": i,
+            },
+        )
+
+    clients = [httpx.AsyncClient(base_url=base, timeout=30, limits=limits) for _ in range(n_clients)]
+    try:
+        out = [await closed_loop(f"reads, {n_clients} clients, closed loop", clients, seconds, read)]
+        out.append(
+            await closed_loop(
+                f"POST /sessions, {n_clients} clients", clients, seconds, create, max_requests=200
+            )
+        )
+        async with httpx.AsyncClient(base_url=base, timeout=30) as c0:  # let the runner drain the queue
+            while (
+                await c0.get(f"/api/v1/patients/{pid}/sessions?status=queued&limit=1", headers=auth)
+            ).json()["total"]:
+                await asyncio.sleep(0.2)
+            # sessions for the whole window: 1-D, as fast as the simulation goes (the worst case)
+            long_ids = []
+            for k in range(3):
+                r = await c0.post(
+                    "/api/v1/sessions",
+                    headers=auth,
+                    json={
+                        "patient_id": pid,
+                        "prescription_id": rx["B-1D"],
+                        "method": "best",
+                        "iterations": 100,
+                        "seed": 1000 + k,
+                    },
+                )
+                long_ids.append(r.json()["id"])
+            while (await c0.get(f"/api/v1/sessions/{long_ids[0]}", headers=auth)).json()[
+                "status"
+            ] == "queued":
+                await asyncio.sleep(0.05)
+            stats = await open_loop("reads at 100 req/s while a session runs", clients, 100.0, seconds, read)
+            states = [(await c0.get(f"/api/v1/sessions/{i}", headers=auth)).json() for i in long_ids]
+            running = any(st["status"] == "running" for st in states)
+            done = sum(st["completed_iterations"] for st in states)
+            for i in long_ids:
+                await c0.post(f"/api/v1/sessions/{i}/stop", headers=auth)
+        out.append(stats)
+        note = f"  (a session ran throughout: {running}; {done} iterations simulated meanwhile)"
+        out.append(Stats(note, 0, 0, 0, np.zeros(0)))
+    finally:
+        for c in clients:
+            await c.aclose()
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--backends", default="sqlite,postgresql")
+    ap.add_argument("--clients", type=int, default=8)
+    ap.add_argument("--seconds", type=float, default=5.0)
+    args = ap.parse_args(argv)
+    verdicts = []
+    for backend in args.backends.split(","):
+        with tempfile.TemporaryDirectory() as tmp, _database(backend, Path(tmp)) as url:
+            _seed(url, Path(tmp))
+            with _server(url, Path(tmp)) as base:
+                results = asyncio.run(_bench_backend(base, args.clients, args.seconds))
+        print(f"\n== {backend} ==")
+        print(HEADER)
+        for st in results:
+            print(st.row() if st.n else st.label)
+        paced = results[2]
+        verdicts.append((backend, paced.pct(99)))
+    print()
+    for backend, p99 in verdicts:
+        mark = "meets" if p99 < TARGET_P99_MS else "MISSES"
+        print(
+            f"{backend}: reads at 100 req/s during a session, p99 {p99:.1f} ms — {mark} the {TARGET_P99_MS:.0f} ms target"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
