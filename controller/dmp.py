@@ -200,6 +200,7 @@ def fit(
         F = forcing_basis(np.linspace(tn[0], tn[-1], tn.shape[0]), n_basis, c, tau)
         rows.append((F, scale))
         targets.append(target)
+    dims = xs[0].shape[1]
     weights = np.empty((dims, n_basis))
     for d in range(dims):
         A = np.concatenate([F * sc[d] for F, sc in rows])

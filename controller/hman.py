@@ -188,7 +188,9 @@ class IterationResult:
 # Exact discretisation of the closed loop
 
 
-def _closed_loop(kd: float, cd: float, stiffness: NDArray[np.float64], mass: float):
+def _closed_loop(
+    kd: float, cd: float, stiffness: NDArray[np.float64], mass: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     n = stiffness.shape[0]
     eye = np.eye(n)
     a = np.zeros((2 * n, 2 * n))
@@ -428,6 +430,7 @@ class IterationStepper:
     def _u_hold(self, k: int) -> NDArray[np.float64]:
         hk, _ = _gains(self.robot, True)
         i = self.inp
+        assert self._freeze is not None
         return hk * self._freeze + (i.stiffness @ i.x_h[k] + i.f_tremor[k]) / self.robot.mass_kg
 
     def step(self) -> dict:

@@ -423,6 +423,7 @@ class FixedImpedance:
 
     def init(self, task: Task, options: dict[str, Any]) -> dict[str, Any]:
         _known_options(options, self.OPTIONS, self.method)
+        plan: dict[str, Any]
         if task.demonstrations:
             plan = {"kind": "dmp", "model": _demo_dmp(task, 30, 25.0, 6.25, 4.94).to_dict()}
         else:
@@ -450,7 +451,7 @@ def _bin_average(t: NDArray[np.float64], arrays: list[NDArray[np.float64]], n_bi
     out = []
     for a in [t[:, None], *arrays]:
         sums = np.stack([np.bincount(idx, weights=a[:, d], minlength=n_bins) for d in range(a.shape[1])], axis=1)
-        out.append((sums[keep] / counts[keep, None]))
+        out.append(sums[keep] / counts[keep, None])
     return out[0][:, 0], out[1:], counts[keep]
 
 

@@ -17,8 +17,10 @@ from controller.errors import InputError
 __all__ = ["minimum_jerk", "minimum_jerk_derivatives", "minimum_jerk_duration_gradient"]
 
 
-def _check(t: ArrayLike, start: ArrayLike, goal: ArrayLike, duration: float):
-    t = np.asarray(t, dtype=float)
+def _check(
+    t_in: ArrayLike, start: ArrayLike, goal: ArrayLike, duration: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    t = np.asarray(t_in, dtype=float)
     x0 = np.atleast_1d(np.asarray(start, dtype=float))
     xf = np.atleast_1d(np.asarray(goal, dtype=float))
     if x0.shape != xf.shape or x0.ndim != 1:

@@ -143,7 +143,7 @@ def parse_patient(patient: Any, dims: int, *, field: str = "patient") -> Patient
     kind = motion.get("kind", "minimum_jerk")
     samples_t = samples_x = None
     if kind == "minimum_jerk":
-        mb = base["motion"]
+        mb: dict[str, Any] = dict(base["motion"])  # type: ignore[call-overload]
         start = _vector(motion.get("start_m", mb["start_m"]), dims, f"{field}.motion.start_m")
         goal = _vector(motion.get("goal_m", mb["goal_m"]), dims, f"{field}.motion.goal_m")
         duration = number(motion.get("duration_s", mb["duration_s"]), f"{field}.motion.duration_s", lo=0.2, hi=30.0)

@@ -24,7 +24,13 @@ import numpy as np
 
 from controller import plans
 from controller.errors import InputError, SafetyLimitError
-from controller.hman import IterationInputs, IterationResult, IterationStepper, clamp_to_workspace, simulate_iteration
+from controller.hman import (
+    IterationInputs,
+    IterationResult,
+    IterationStepper,
+    clamp_to_workspace,
+    simulate_iteration,
+)
 from controller.learners import Measurement, Plan, Task, get_learner, performance_index
 from controller.scenario import Scenario, parse
 from controller.tracking import tracked_reference
