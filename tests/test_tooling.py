@@ -1,0 +1,23 @@
+"""The numerical core stays lint- and type-clean (ruff and mypy, configured in pyproject.toml)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+
+def test_ruff_controller() -> None:
+    res = _run("ruff", "check", "controller")
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_mypy_controller() -> None:
+    res = _run("mypy")
+    assert res.returncode == 0, res.stdout + res.stderr
