@@ -303,3 +303,33 @@ def test_a_dead_simulation_process_interrupts_the_session_and_it_resumes(pool_ap
     assert api.client.post(f"/api/v1/sessions/{s['id']}/resume", headers=h).status_code == 202
     done = api.wait(h, s["id"])
     assert done["status"] == "completed" and done["error"] is None and len(done["iterations"]) == 3
+
+
+@pytest.mark.parametrize("halts,status", [(1, "completed"), (3, "stopped")])
+def test_safety_halts_are_retried_then_end_the_session(api, halts, status) -> None:
+    from server.sessions.runner import controller_run
+
+    h, pid, rxid = _setup(api)
+    seen = {"halted": 0}
+
+    class Halting:
+        def __init__(self, inner: Any) -> None:
+            self.inner = inner
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self.inner, name)
+
+        def run_iteration(self) -> dict[str, Any]:
+            if self.inner.completed == 1 and seen["halted"] < halts:
+                seen["halted"] += 1  # the supervisor halts iteration 2
+                return {"index": 2, "stopped": True, "stop_reason": "speed", "traces": {}}
+            return self.inner.run_iteration()
+
+    api.app.state.runner.run_factory = lambda sc, st: Halting(controller_run(sc, st))
+    s = api.wait(h, api.start_session(h, pid, rxid, iterations=3)["id"])
+    assert s["status"] == status and seen["halted"] == halts
+    if status == "completed":
+        assert s["completed_iterations"] == 3 and s["error"] is None
+    else:
+        assert s["completed_iterations"] == 1 and "halted iteration 2 3 times" in s["error"]
+        assert api.client.get(f"/api/v1/patients/{pid}/trajectories", headers=h).json()["total"] == 1

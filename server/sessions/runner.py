@@ -247,7 +247,10 @@ class SessionRunner:
                 self._jobs.pop(session_id, None)
 
     def _loop(self, claim: _Claim, stop: threading.Event) -> None:
-        from controller.errors import InputError
+        from controller.errors import InputError, SafetyLimitError
+        from controller.session import SessionRun
+
+        MAX_CONSECUTIVE_HALTS = SessionRun.MAX_CONSECUTIVE_HALTS  # noqa: N806
 
         try:
             factory = self.realtime_run_factory if claim.pace == "realtime" else self.run_factory
@@ -261,18 +264,34 @@ class SessionRunner:
             )
         pacer = self.pacers.get(claim.pace) or self.pacers["fast"]
         note = None
+        halts = 0
         while run.completed < run.total and not stop.is_set():
-            record = pacer.run_iteration(run, stop)
+            try:
+                record = pacer.run_iteration(run, stop)
+            except SafetyLimitError as exc:  # an in-process run counts its own halts
+                note = f"the robot's safety supervisor ended the session: {exc.message}"
+                break
             if record.get("stopped"):
                 # Cut short within the iteration: the learner did not learn from it and it is not a
                 # completed iteration (a resume runs it again), so it is not stored.
-                if not stop.is_set():  # not asked for: the robot's own safety stop
+                if stop.is_set() or record.get("stop_reason") in (None, "stop"):
+                    break
+                # The robot's own safety halt: tried again, as the core's sessions do, up to a limit.
+                halts += 1
+                log.warning(
+                    "session %s: iteration %s halted by the safety supervisor (%s)",
+                    claim.session_id,
+                    record.get("index"),
+                    record.get("stop_reason"),
+                )
+                if halts >= MAX_CONSECUTIVE_HALTS:
                     note = (
-                        f"halted by the robot's safety limit ({record.get('stop_reason') or 'unknown'}) "
-                        f"during iteration {record.get('index')}; that iteration is not kept"
+                        f"the robot's safety supervisor halted iteration {record.get('index')} "
+                        f"{halts} times in a row ({record.get('stop_reason')}); the halted attempts are not kept"
                     )
-                    log.warning("session %s: %s", claim.session_id, note)
-                break
+                    break
+                continue
+            halts = 0
             if self._persist(claim, record, run.learner_state()):
                 stop.set()  # a stop was requested through the database
             claim.completed += 1
