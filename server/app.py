@@ -30,7 +30,7 @@ from server.config import Settings
 log = logging.getLogger("phri.server")
 
 API_PREFIX = "/api/v1"
-CORE_DOMAINS = ("auth", "patients", "prescriptions", "demonstrations", "sessions", "trajectories")
+CORE_DOMAINS = ("auth", "patients", "prescriptions", "demonstrations", "sessions", "trajectories", "audit")
 OPTIONAL_DOMAINS = ("reports", "live")
 
 

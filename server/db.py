@@ -19,11 +19,11 @@ import threading
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from sqlalchemy import DateTime, Engine, LargeBinary, MetaData, create_engine, event, text
-from sqlalchemy.engine import Dialect, make_url
+from sqlalchemy.engine import CursorResult, Dialect, make_url
 from sqlalchemy.orm import DeclarativeBase, Session, sessionmaker
 from sqlalchemy.types import TypeDecorator
 
@@ -101,7 +101,7 @@ class ArrayBundle(TypeDecorator[dict[str, np.ndarray]]):
         if value is None:
             return None
         buf = io.BytesIO()
-        np.savez(buf, **{k: np.asarray(v) for k, v in value.items()})
+        np.savez(buf, **{k: np.asarray(v) for k, v in value.items()})  # type: ignore[arg-type]
         return buf.getvalue()
 
     def process_result_value(self, value: bytes | None, dialect: Dialect) -> dict[str, np.ndarray] | None:
@@ -109,6 +109,11 @@ class ArrayBundle(TypeDecorator[dict[str, np.ndarray]]):
             return None
         with np.load(io.BytesIO(bytes(value)), allow_pickle=False) as npz:
             return {k: npz[k] for k in npz.files}
+
+
+def rowcount(result: Any) -> int:
+    """Rows an UPDATE/DELETE matched (``execute`` returns a ``CursorResult`` for those)."""
+    return int(cast(CursorResult[Any], result).rowcount)
 
 
 def is_sqlite(url: str) -> bool:

@@ -25,7 +25,8 @@ def from_json(raw: bytes) -> tuple[list[float], Any]:
     try:
         data = _ADAPTER.validate_python(body)
     except ValidationError as exc:
-        raise ValidationFailed.many(request_validation_errors(exc.errors(), body)) from exc
+        errors: list[dict[str, Any]] = [dict(e) for e in exc.errors()]
+        raise ValidationFailed.many(request_validation_errors(errors, body)) from exc
     return data.t_s, data.x_m
 
 

@@ -30,18 +30,20 @@ def check(t_s: Any, x_m: Any, dims: int, *, field: str) -> tuple[np.ndarray, np.
 
 
 def to_read(d: Demonstration, *, samples: bool = True) -> DemonstrationRead:
-    return DemonstrationRead(
-        id=d.id,
-        patient_id=d.patient_id,
-        source=d.source,
-        n_samples=d.n_samples,
-        dims=d.dims,  # type: ignore[arg-type]
-        duration_s=float(d.t_s[-1] - d.t_s[0]),
-        seed=d.seed,
-        created_by_id=d.created_by_id,
-        created_at=d.created_at,
-        t_s=d.t_s.tolist() if samples else None,
-        x_m=d.x_m.tolist() if samples else None,
+    return DemonstrationRead.model_validate(
+        {
+            "id": d.id,
+            "patient_id": d.patient_id,
+            "source": d.source,
+            "n_samples": d.n_samples,
+            "dims": d.dims,
+            "duration_s": float(d.t_s[-1] - d.t_s[0]),
+            "seed": d.seed,
+            "created_by_id": d.created_by_id,
+            "created_at": d.created_at,
+            "t_s": d.t_s.tolist() if samples else None,
+            "x_m": d.x_m.tolist() if samples else None,
+        }
     )
 
 

@@ -4,8 +4,6 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path, Query, Response, status
 
-from server.audit import service as audit_service
-from server.audit.schemas import AuditEventRead, AuditPage
 from server.auth.dependencies import AdminUser, CurrentUser
 from server.deps import DbDep
 from server.patients import service
@@ -93,22 +91,3 @@ def unassign(
 ) -> Response:
     service.unassign(db, admin, patient, user_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
-
-
-@router.get(
-    "/patients/{patient_id}/audit", response_model=AuditPage, summary="Changes to this patient's data"
-)
-def patient_audit(patient: PatientDep, db: DbDep, page: Annotated[PageParams, Query()]) -> AuditPage:
-    items, total = audit_service.list_events(db, patient_id=patient.id, limit=page.limit, offset=page.offset)
-    return AuditPage(items=[AuditEventRead.model_validate(e) for e in items], total=total)
-
-
-@router.get("/audit", response_model=AuditPage, summary="The whole audit log (admin)", tags=["audit"])
-def audit_log(
-    db: DbDep,
-    admin: AdminUser,
-    page: Annotated[PageParams, Query()],
-    patient_id: Annotated[int | None, Query(ge=1)] = None,
-) -> AuditPage:
-    items, total = audit_service.list_events(db, patient_id=patient_id, limit=page.limit, offset=page.offset)
-    return AuditPage(items=[AuditEventRead.model_validate(e) for e in items], total=total)

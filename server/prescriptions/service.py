@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
@@ -12,8 +14,11 @@ from server.patients.models import Patient
 from server.prescriptions.models import Prescription
 from server.prescriptions.schemas import PrescriptionCreate, PrescriptionRead
 
+if TYPE_CHECKING:
+    from controller.forces import Prescription as CorePrescription
 
-def parse(mode: str, profile: dict) -> object:
+
+def parse(mode: str, profile: dict[str, Any]) -> CorePrescription:
     """The core's ``Prescription`` for ``{mode, profile}``, or a 422 naming ``mode``/``profile.*``."""
     from controller.errors import InputError
     from controller.forces import parse_prescription
@@ -25,22 +30,23 @@ def parse(mode: str, profile: dict) -> object:
 
 
 def to_read(p: Prescription) -> PrescriptionRead:
-    rx = parse(p.mode, p.profile)
-    return PrescriptionRead(
-        id=p.id,
-        patient_id=p.patient_id,
-        name=p.name,
-        mode=p.mode,
-        profile=p.profile,
-        peak_force_n=rx.peak_n,
-        created_by_id=p.created_by_id,
-        created_at=p.created_at,  # type: ignore[attr-defined]
+    return PrescriptionRead.model_validate(
+        {
+            "id": p.id,
+            "patient_id": p.patient_id,
+            "name": p.name,
+            "mode": p.mode,
+            "profile": p.profile,
+            "peak_force_n": parse(p.mode, p.profile).peak_n,
+            "created_by_id": p.created_by_id,
+            "created_at": p.created_at,
+        }
     )
 
 
 def create(db: Session, user: User, patient: Patient, data: PrescriptionCreate) -> Prescription:
     rx = parse(data.mode, data.profile.model_dump())
-    normalised = rx.to_dict()  # type: ignore[attr-defined]
+    normalised = rx.to_dict()
     p = Prescription(
         patient_id=patient.id,
         name=data.name,

@@ -35,7 +35,7 @@ from typing import Any, Protocol
 
 from sqlalchemy import select, update
 
-from server.db import Database, utcnow
+from server.db import Database, rowcount, utcnow
 from server.sessions.models import SessionIteration, TherapySession
 from server.sessions.records import iteration_fields, jsonable
 
@@ -358,7 +358,7 @@ class SessionRunner:
                 .where(self._owned(claim), TherapySession.completed_iterations == claim.completed)
                 .values(completed_iterations=claim.completed + 1)
             )
-            if res.rowcount != 1:
+            if rowcount(res) != 1:
                 raise _Fenced
             # only the newest iteration keeps the learner's state
             s.execute(
@@ -392,7 +392,7 @@ class SessionRunner:
                 .where(self._owned(claim))
                 .values(status=status, finished_at=utcnow(), error=note)
             )
-            if res.rowcount != 1:
+            if rowcount(res) != 1:
                 raise _Fenced
             if learned is not None:
                 trajectories.save_learned(
@@ -420,7 +420,7 @@ class SessionRunner:
                 .where(self._owned(claim))
                 .values(status=status, error=message, finished_at=utcnow())
             )
-        if res.rowcount == 1:
+        if rowcount(res) == 1:
             self._event("status", claim, status)
 
     def _mark_interrupted(self, session_id: int, attempt: int | None) -> None:

@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session, undefer
 
 from server.audit import service as audit
 from server.auth.models import User
-from server.db import Database, utcnow
+from server.db import Database, rowcount, utcnow
 from server.demonstrations import service as demonstrations
 from server.errors import Conflict, NotFound, ValidationFailed, rebase_field
 from server.patients import service as patients
@@ -229,7 +229,7 @@ def stop(db: Session, user: User, sess: TherapySession) -> TherapySession:
             .where(TherapySession.id == sess.id, TherapySession.status == "queued")
             .values(status="stopped", stop_requested=True, finished_at=utcnow())
         )
-        if res.rowcount != 1:  # claimed meanwhile: ask the runner
+        if rowcount(res) != 1:  # claimed meanwhile: ask the runner
             db.execute(update(TherapySession).where(TherapySession.id == sess.id).values(stop_requested=True))
     else:
         db.execute(update(TherapySession).where(TherapySession.id == sess.id).values(stop_requested=True))
@@ -253,7 +253,7 @@ def resume(db: Session, user: User, sess: TherapySession) -> TherapySession:
         .where(TherapySession.id == sess.id, TherapySession.status.in_(RESUMABLE))
         .values(status="queued", stop_requested=False, error=None, finished_at=None)
     )
-    if res.rowcount != 1:
+    if rowcount(res) != 1:
         db.rollback()
         raise Conflict(f"session {sess.id} changed meanwhile; try again")
     audit.record(
