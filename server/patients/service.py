@@ -50,12 +50,12 @@ def normalise_virtual_patient(vp: VirtualPatient | dict[str, Any], dims: int) ->
         raise controller_error(exc) from exc
 
 
-def can_see(user: User, patient_id: int) -> Any:
+def can_see(user: User, patient_id: Any) -> Any:
     """SQL condition: ``user`` may see patient ``patient_id`` (a column or a value)."""
     return exists().where(PatientAssignment.patient_id == patient_id, PatientAssignment.user_id == user.id)
 
 
-def visible_patients(user: User) -> Select[tuple[Patient]]:
+def visible_patients(user: User) -> Select[Any]:
     q = select(Patient)
     if user.role != "admin":
         q = q.where(can_see(user, Patient.id))
