@@ -30,6 +30,7 @@ def _env(db_url: str, data_dir: Path) -> dict[str, str]:
         PHRI_ARGON2_TIME_COST="1",
         PHRI_ARGON2_MEMORY_KIB="8",
         PHRI_ARGON2_PARALLELISM="1",
+        PHRI_VISER_ENABLED="false",  # the 3D view's fixed port is not these tests' business
     )
     return env
 
@@ -177,3 +178,83 @@ def test_serve_demo_prints_where_to_log_in_and_stops_cleanly(db_url, tmp_path) -
             proc.kill()
             raise
     assert code == 0
+
+
+def _start_server(env: dict[str, str], port: int) -> subprocess.Popen:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "serve", "--port", str(port), "--log-level", "warning"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+        cwd=ROOT,
+        start_new_session=True,
+    )
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            if _get(f"http://127.0.0.1:{port}/api/v1/health")[0] == 200:
+                return proc
+        except OSError:
+            pass
+        assert proc.poll() is None and time.monotonic() < deadline, "phri serve did not come up"
+        time.sleep(0.1)
+
+
+def _call(method: str, url: str, body: dict | None = None, token: str | None = None) -> dict:
+    headers = {"Content-Type": "application/json"}
+    if token:
+        headers["Authorization"] = f"Bearer {token}"
+    data = json.dumps(body).encode() if body is not None else None
+    req = urllib.request.Request(url, method=method, data=data, headers=headers)
+    with urllib.request.urlopen(req, timeout=10) as resp:
+        return json.loads(resp.read())
+
+
+def test_sigkilled_server_restarts_with_completed_iterations_and_resumes(db_url, tmp_path) -> None:
+    """The real thing: the server and its simulation workers are SIGKILLed mid-session."""
+    env = _env(db_url, tmp_path)
+    assert _phri(["create-user", "kim", "--role", "therapist"], env, stdin=PASSWORD + "\n").returncode == 0
+    port = _free_port()
+    base = f"http://127.0.0.1:{port}/api/v1"
+    proc = _start_server(env, port)
+    try:
+        token = _call("POST", f"{base}/auth/login", {"username": "kim", "password": PASSWORD})["access_token"]
+        p = _call("POST", f"{base}/patients", {"code": "K-1", "dims": 1}, token)
+        rx = _call(
+            "POST",
+            f"{base}/patients/{p['id']}/prescriptions",
+            {"name": "a", "mode": "assistive", "profile": {"kind": "constant", "magnitude_n": 3.0}},
+            token,
+        )
+        s = _call(
+            "POST",
+            f"{base}/sessions",
+            {"patient_id": p["id"], "prescription_id": rx["id"], "iterations": 100, "seed": 4},
+            token,
+        )
+        deadline = time.monotonic() + 120
+        while (before := _call("GET", f"{base}/sessions/{s['id']}", token=token))["completed_iterations"] < 2:
+            assert time.monotonic() < deadline and before["status"] in ("queued", "running"), before
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the server and its workers, as a power cut would
+        proc.wait(timeout=10)
+
+    proc = _start_server(env, port)
+    try:
+        after = _call("GET", f"{base}/sessions/{s['id']}", token=token)
+        assert after["status"] == "interrupted"
+        kept = after["iterations"]
+        assert len(kept) >= 2 and [i["index"] for i in kept] == list(range(1, len(kept) + 1))
+        assert kept[:2] == before["iterations"][:2]
+        _call("POST", f"{base}/sessions/{s['id']}/resume", token=token)
+        while (now := _call("GET", f"{base}/sessions/{s['id']}", token=token))["completed_iterations"] < len(
+            kept
+        ) + 2:
+            assert now["status"] in ("queued", "running"), now
+            time.sleep(0.05)
+        assert now["iterations"][: len(kept)] == kept  # nothing lost or rewritten
+        _call("POST", f"{base}/sessions/{s['id']}/stop", token=token)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)
