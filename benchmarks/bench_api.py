@@ -164,7 +164,11 @@ def _server(url: str, data_dir: Path) -> Iterator[str]:
     port = _free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("PHRI_")}
     env.update(
-        PYTHONPATH=str(ROOT), PHRI_DATABASE_URL=url, PHRI_DATA_DIR=str(data_dir), PHRI_SECRET_KEY="bench"
+        PYTHONPATH=str(ROOT),
+        PHRI_DATABASE_URL=url,
+        PHRI_DATA_DIR=str(data_dir),
+        PHRI_SECRET_KEY="bench",
+        PHRI_VISER_ENABLED="false",
     )
     proc = subprocess.Popen(
         [
