@@ -34,6 +34,9 @@ def get_current_user(
     user = db.get(User, claims.user_id)
     if user is None or not user.is_active or user.token_version != claims.version:
         raise Unauthorized("token no longer valid: log in again")
+    # End this read's transaction: on SQLite a writing request's transaction (and its write lock)
+    # then starts at the service's first statement, not here.
+    db.commit()
     return user
 
 

@@ -30,6 +30,7 @@ def normalise_username(username: str) -> str:
 
 def authenticate(db: Session, hasher: PasswordHasher, username: str, password: str) -> User:
     user = db.scalar(select(User).where(User.username == normalise_username(username)))
+    db.commit()  # no transaction (on SQLite: no write lock) while the slow hash is verified
     if user is None:
         passwords.verify(hasher, _dummy_hash(hasher), password)
         raise Unauthorized("invalid username or password")
@@ -58,6 +59,7 @@ def create_user(db: Session, hasher: PasswordHasher, actor: User | None, data: U
     problem = passwords.check_strength(data.password)
     if problem:
         raise ValidationFailed("password", problem)
+    password_hash = hasher.hash(data.password)  # before the transaction: it takes a while
     username = normalise_username(data.username)
     if db.scalar(select(User.id).where(User.username == username)) is not None:
         raise Conflict(f"username {username!r} is taken")
@@ -65,7 +67,7 @@ def create_user(db: Session, hasher: PasswordHasher, actor: User | None, data: U
         username=username,
         display_name=data.display_name,
         role=data.role,
-        password_hash=hasher.hash(data.password),
+        password_hash=password_hash,
     )
     db.add(user)
     try:
@@ -90,8 +92,14 @@ def _active_admins(db: Session) -> int:
 
 
 def update_user(db: Session, hasher: PasswordHasher, actor: User, user_id: int, data: UserUpdate) -> User:
-    user = get_user(db, user_id)
     patch = data.model_dump(exclude_unset=True)
+    new_hash = None
+    if patch.get("password") is not None:
+        problem = passwords.check_strength(patch["password"])
+        if problem:
+            raise ValidationFailed("password", problem)
+        new_hash = hasher.hash(patch["password"])  # before the transaction: it takes a while
+    user = get_user(db, user_id)
     for key in ("display_name", "role", "is_active"):
         if key in patch and patch[key] is None:
             raise ValidationFailed(key, "may not be null")
@@ -107,11 +115,8 @@ def update_user(db: Session, hasher: PasswordHasher, actor: User, user_id: int, 
         if key in patch:
             setattr(user, key, patch[key])
     changes = audit.diff(before, {k: getattr(user, k) for k in before})
-    if patch.get("password") is not None:
-        problem = passwords.check_strength(patch["password"])
-        if problem:
-            raise ValidationFailed("password", problem)
-        user.password_hash = hasher.hash(patch["password"])
+    if new_hash is not None:
+        user.password_hash = new_hash
         changes["password"] = "changed"
     if "password" in changes or ("is_active" in changes and not user.is_active) or "role" in changes:
         user.token_version += 1  # end the sessions this account has open
