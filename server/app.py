@@ -99,6 +99,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     from server.errors import install_error_handlers
     from server.health import package_version
     from server.health import router as health_router
+    from server.schemas import ERROR_RESPONSES
 
     app = FastAPI(
         title="pHRI Clinic",
@@ -112,7 +113,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings or Settings()
     install_error_handlers(app)
 
-    api = APIRouter(prefix=API_PREFIX)
+    api = APIRouter(prefix=API_PREFIX, responses=ERROR_RESPONSES)
     api.include_router(health_router)
     for domain in CORE_DOMAINS:
         api.include_router(importlib.import_module(f"server.{domain}.router").router)
