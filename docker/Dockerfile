@@ -7,13 +7,16 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
-WORKDIR /src
+# The source stays in /app (root-owned, read-only to the app) and is installed in editable mode:
+# the dashboard in web/ is served from beside the server package, not from inside it.
+WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY controller ./controller
 COPY server ./server
 COPY migrations ./migrations
 COPY benchmarks ./benchmarks
-RUN pip install . && rm -rf /src
+COPY web ./web
+RUN pip install -e .
 
 COPY docker/entrypoint.sh /usr/local/bin/phri-entrypoint
 RUN chmod 0755 /usr/local/bin/phri-entrypoint \

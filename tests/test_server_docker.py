@@ -70,6 +70,8 @@ def test_dockerfile_copies_files_that_exist(compose, dockerfile) -> None:
     for pattern in pyproject["tool"]["setuptools"]["packages"]["find"]["include"]:
         assert pattern.rstrip("*") in copied, pattern
     assert pyproject["project"]["readme"] in copied
+    if (ROOT / "web" / "index.html").exists():  # the dashboard, served from beside the package
+        assert "web" in copied
 
 
 def test_entry_command_is_phri_serve_after_migrations(dockerfile) -> None:
