@@ -38,6 +38,7 @@ loop's process imports.
 
 from __future__ import annotations
 
+import gc
 import multiprocessing as mp
 import os
 import threading
@@ -277,10 +278,20 @@ def _child_main(
             return
         _, run_id, stepper = msg
         try:
+            # No cyclic garbage collection while the loop runs: a full collection over the
+            # interpreter's objects stalled the first tick by ~40 ms. A tick's garbage is freed by
+            # reference counting; the collector runs between iterations instead.
+            gc.collect()
+            gc.freeze()
+            gc.disable()
             conn.send(("started", run_id, time.perf_counter()))
-            stats, lateness = run_paced(
-                stepper, buf, run_id, spin_s=spin_s, max_lag_s=max_lag_s, ring_rows=ring_rows
-            )
+            try:
+                stats, lateness = run_paced(
+                    stepper, buf, run_id, spin_s=spin_s, max_lag_s=max_lag_s, ring_rows=ring_rows
+                )
+            finally:
+                gc.unfreeze()
+                gc.enable()
             conn.send(("done", run_id, stepper, stats, lateness))
         except Exception as exc:  # reported to the session, which fails with it
             conn.send(("error", run_id, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
@@ -391,6 +402,7 @@ class LoopPool:
         self.options = options
         self._idle: list[LoopProcess] = []
         self._all: list[LoopProcess] = []
+        self._starting = 0
         self._cond = threading.Condition()
         self._closed = False
 
@@ -406,12 +418,18 @@ class LoopPool:
                         return proc
                     self._all.remove(proc)
                     proc.close(0.1)
-                if len(self._all) < self.size:
+                if len(self._all) + self._starting < self.size:
+                    self._starting += 1
                     break
                 left = deadline - time.monotonic()
                 if left <= 0 or not self._cond.wait(left):
                     raise LoopError("no control loop became free")
-        proc = LoopProcess(**self.options)  # outside the lock: takes a moment
+        try:
+            proc = LoopProcess(**self.options)  # outside the lock: takes a moment
+        finally:
+            with self._cond:
+                self._starting -= 1
+                self._cond.notify_all()
         with self._cond:
             if self._closed:
                 proc.close()
@@ -443,6 +461,11 @@ class LoopPool:
     def pids(self) -> list[int]:
         with self._cond:
             return [p.pid for p in self._all]
+
+    def priorities(self) -> list[str]:
+        """The scheduling each process got (``realtime``, ``high`` or ``normal``)."""
+        with self._cond:
+            return [p.priority for p in self._all]
 
     def close(self) -> None:
         """Close the idle processes now and each busy one when its iteration ends and it is released

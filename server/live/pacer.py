@@ -136,11 +136,12 @@ class LivePacer:
         self.bus.end(sid, loop, learned)
         if stats.over_5ms:
             log.warning(
-                "session %s iteration %s: %d ticks more than 5 ms late (max %.1f ms)",
+                "session %s iteration %s: %d ticks more than 5 ms late (max %.1f ms, first at tick %d)",
                 sid,
                 prep.index,
                 stats.over_5ms,
                 stats.late_max_s * 1e3,
+                int(np.argmax(lateness > 5e-3)),
             )
         return record
 

@@ -197,7 +197,8 @@ def live_loop(request: Request, admin: AdminUser) -> dict[str, Any]:
     return {
         **live.pacer.timing.summary(),
         "loop_pids": live.pool.pids(),
-        "priority": live.settings.live_priority,
+        "priority_requested": live.settings.live_priority,
+        "priority": live.pool.priorities(),
         "streams_open": live.bus.streams_open,
     }
 

@@ -4,14 +4,15 @@ Frame: the robot's workspace frame, metres, z up; the plate spans x ∈ [0, 0.34
 (a 1-D task moves along x through the middle of the plate). Nodes, made once:
 
 * ``/hman/base``, ``/hman/plate`` (the 342 × 330 mm workspace) and its 5 cm grid; ``/hman/rails``
-  (two rails along y) and ``/hman/carriage`` (the bar along x that rides them, at the handle's y);
+  (two rails along x) and ``/hman/carriage`` (the bar along y that rides them, at the handle's x);
   ``/hman/handle``;
 * ``/paths/intended`` (the patient's intended path x_h — display only: the learner never sees it),
   ``/paths/reference`` (this iteration's reference x_r,j), ``/paths/learned`` (the learned x̂_d);
   ``/markers/reference`` (where x_r,j is now);
 * ``/forces`` — two arrows from the handle: the measured force f_h and the prescribed f_d
   (1 cm per newton);
-* ``/labels/status`` — session, iteration k of n, mode and phase.
+* ``/labels/status`` — session, iteration k of n, mode and phase (also the one line of the
+  control panel, which viser shows as a bottom sheet in a narrow frame).
 
 :class:`SceneUpdater` reads the bus at ``hz`` (≤ 60) in its own thread and assigns ``position``,
 ``points`` and ``text`` of those nodes only — never a new node per tick. Colours are the
@@ -40,17 +41,6 @@ REFERENCE = (230, 159, 0)  # orange
 LEARNED = (0, 158, 115)  # bluish green
 F_MEASURED = (213, 94, 0)  # vermillion
 F_PRESCRIBED = (0, 114, 178)  # blue
-
-LEGEND = """**H-MAN workspace** (342 × 330 mm)
-
-<span style="color:#56B4E9">━━</span> intended path x<sub>h</sub> (patient)
-<span style="color:#E69F00">━━</span> reference x<sub>r,j</sub> (this iteration)
-<span style="color:#009E73">━━</span> learned x̂<sub>d</sub>
-
-Arrows at the handle, 1 cm per newton:
-<span style="color:#D55E00">➜</span> measured force f<sub>h</sub> ·
-<span style="color:#0072B2">➜</span> prescribed force f<sub>d</sub>
-"""
 
 
 def _segments(x: np.ndarray, y0: float, z: float) -> np.ndarray:
@@ -92,19 +82,18 @@ class HmanScene:
             position=(cx, cy, 0.0005),
             shadow_opacity=0.0,
         )
-        rail_x = (-0.025, w + 0.025)
-        for i, x in enumerate(rail_x):
+        for i, y in enumerate((-0.025, h + 0.025)):
             sc.add_box(
                 f"/hman/rails/{i}",
                 color=(120, 128, 136),
-                dimensions=(0.016, h + 0.06, 0.02),
-                position=(x, cy, 0.01),
+                dimensions=(w + 0.06, 0.016, 0.02),
+                position=(cx, y, 0.01),
             )
         self.carriage = sc.add_box(
             "/hman/carriage",
             color=(150, 158, 166),
-            dimensions=(w + 0.066, 0.014, 0.012),
-            position=(cx, MID_Y, 0.026),
+            dimensions=(0.014, h + 0.066, 0.012),
+            position=(cx, cy, 0.026),
         )
         self.handle = sc.add_cylinder(
             "/hman/handle",
@@ -127,19 +116,19 @@ class HmanScene:
             "/forces",
             np.zeros((2, 2, 3), dtype=np.float32),
             np.array([F_MEASURED, F_PRESCRIBED], dtype=np.uint8),
-            shaft_radius=0.003,
-            head_radius=0.008,
-            head_length=0.015,
+            shaft_radius=0.0045,
+            head_radius=0.011,
+            head_length=0.018,
             visible=False,
         )
         self.status = sc.add_label(
             "/labels/status",
             "No session running",
-            position=(0.0, -0.06, 0.0),
-            font_screen_scale=1.3,
-            anchor="top-left",
+            position=(0.0, h + 0.045, 0.0),
+            font_screen_scale=1.2,
+            anchor="bottom-left",
         )
-        server.gui.add_markdown(LEGEND)
+        self.panel = server.gui.add_markdown("**H-MAN** · no session running")
         self.y0 = MID_Y
         self.dims = 2
 
@@ -162,7 +151,9 @@ class HmanScene:
             if learned is not None and learned.get("x_m"):
                 self.learned.points = _segments(np.asarray(learned["x_m"]), self.y0, 0.0035)
                 self.learned.visible = True
-            self.status.text = status_text(st)
+            text = status_text(st)
+            self.status.text = text
+            self.panel.content = f"**H-MAN** · {text}"
 
     def update_tick(self, tick: dict[str, Any]) -> None:
         """The handle, the carriage, the reference marker and the force arrows: every frame."""
@@ -176,7 +167,7 @@ class HmanScene:
         arrows = np.stack([np.stack([top, top + f_h * N_PER_M]), np.stack([top, top + f_d * N_PER_M])])
         with self.server.atomic():
             self.handle.position = (hx, hy, HANDLE_H / 2)
-            self.carriage.position = (PLATE_M[0] / 2, hy, 0.026)
+            self.carriage.position = (hx, PLATE_M[1] / 2, 0.026)
             self.ref_marker.position = self._p(x_r, 0.004)
             self.ref_marker.visible = True
             self.forces.points = arrows.astype(np.float32)
@@ -261,6 +252,6 @@ def start_viser(host: str, port: int) -> Any:
     cx, cy = PLATE_M[0] / 2, PLATE_M[1] / 2
     server.initial_camera.up = (0.0, 0.0, 1.0)
     server.initial_camera.look_at = (cx, cy - 0.02, 0.0)
-    server.initial_camera.position = (cx, cy - 0.42, 0.46)
+    server.initial_camera.position = (cx, cy - 0.46, 0.50)
     server.initial_camera.fov = float(np.deg2rad(50.0))
     return server
