@@ -43,7 +43,7 @@ def _r(v: Any, nd: int = 4) -> Any:
 
 
 def _decimate(n: int, points: int = PLAN_POINTS) -> slice:
-    return slice(None, None, max(1, n // points))
+    return slice(None, None, max(1, -(-n // points)))
 
 
 @dataclass
