@@ -259,7 +259,8 @@ def rollout_states(model: DMPModel, t_s: ArrayLike, *, tau: float | None = None,
         grid = t
     else:
         dt = max(min(float(np.min(np.diff(t))), 1e-3), 1e-5)
-        grid = np.arange(t[0], t[-1] + 0.5 * dt, dt)
+        # a uniform grid from t[0] in steps of dt that reaches at least the last requested time
+        grid = t[0] + dt * np.arange(int(np.ceil((t[-1] - t[0]) / dt - 1e-9)) + 1)
     a, bmat = _system(model, tau)
     sys = discretize(a, bmat, float(grid[1] - grid[0]))
     F = forcing_basis(grid - grid[0], model.n_basis, model.c, tau)

@@ -317,15 +317,19 @@ def simulate_iteration(
         f_true, f_meas = _forces(inp, x)
         cmd = _command(robot, kd, cd, x, v, inp.x_r, inp.v_r, inp.a_r, inp.f_d)
         return IterationResult(inp.t, x, v, inp.x_r, inp.f_d, f_meas, f_true, inp.x_h, cmd)
-    # Halt: from the tick after the request, the reference freezes where the handle is.
-    k0 = k_stop + 1
-    if k0 >= inp.t.shape[0] - 1:  # the request came on the last tick: nothing left to halt
-        k0 = inp.t.shape[0] - 1
+    # Halt, as the stepper does: the step out of tick k_stop already runs the hold, with the
+    # reference frozen where the handle is at k_stop and no prescribed force.
+    n_all = inp.t.shape[0]
+    k0 = k_stop
+    if k0 >= n_all - 1:  # the request came on the last tick: only that tick's command changes
+        ref = inp.x_r.copy()
+        f_d = inp.f_d.copy()
+        ref[-1], f_d[-1] = x[-1], 0.0
         f_true, f_meas = _forces(inp, x)
-        cmd = _command(robot, kd, cd, x, v, inp.x_r, inp.v_r, inp.a_r, inp.f_d)
-        return IterationResult(inp.t, x, v, inp.x_r, inp.f_d, f_meas, f_true, inp.x_h, cmd,
+        cmd = _command(robot, kd, cd, x, v, ref, inp.v_r, inp.a_r, f_d)
+        return IterationResult(inp.t, x, v, ref, f_d, f_meas, f_true, inp.x_h, cmd,
                                stopped=True, stop_reason=reason, stop_index=k_stop)
-    end = min(inp.t.shape[0], k0 + max(2, int(round(hold_s * robot.control_hz))))
+    end = min(n_all, k0 + 1 + max(2, int(round(hold_s * robot.control_hz))))
     hold_inp = _hold_inputs(inp, k0, x[k0])
     hold_inp = replace(
         hold_inp,
@@ -334,15 +338,18 @@ def simulate_iteration(
     sh = _run_segment(robot, hold_inp, s[k0], hold=True)
     x = np.concatenate([x[:k0], sh[:, :n]])
     v = np.concatenate([v[:k0], sh[:, n:]])
-    ref = np.concatenate([inp.x_r[:k0], hold_inp.x_r])
-    f_d = np.concatenate([inp.f_d[:k0], hold_inp.f_d])
+    # logs: tick k_stop still shows what was planned for it; the hold shows from k_stop + 1
+    ref = np.concatenate([inp.x_r[: k0 + 1], hold_inp.x_r[1:]])
+    f_d = np.concatenate([inp.f_d[: k0 + 1], hold_inp.f_d[1:]])
     sl = slice(0, end)
     f_true, f_meas = _forces(inp, x, sl)
     hk, hc = _gains(robot, True)
     cmd = np.concatenate(
         [
-            _command(robot, kd, cd, x[:k0], v[:k0], inp.x_r[:k0], inp.v_r[:k0], inp.a_r[:k0], inp.f_d[:k0]),
-            _command(robot, hk, hc, x[k0:], v[k0:], hold_inp.x_r, hold_inp.v_r, hold_inp.a_r, hold_inp.f_d),
+            _command(robot, kd, cd, x[: k0 + 1], v[: k0 + 1], inp.x_r[: k0 + 1], inp.v_r[: k0 + 1],
+                     inp.a_r[: k0 + 1], inp.f_d[: k0 + 1]),
+            _command(robot, hk, hc, x[k0 + 1 :], v[k0 + 1 :], hold_inp.x_r[1:], hold_inp.v_r[1:],
+                     hold_inp.a_r[1:], hold_inp.f_d[1:]),
         ]
     )
     return IterationResult(

@@ -157,15 +157,7 @@ def test_rollout_on_a_non_uniform_grid_matches_the_uniform_one() -> None:
     np.testing.assert_allclose(dmp.rollout(model, T + 5.0), z, rtol=0, atol=1e-12)
 
 
-ROLLOUT_END_BUG = pytest.mark.xfail(
-    strict=True,
-    reason="controller.dmp.rollout_states, non-uniform branch: grid = np.arange(t[0], t[-1] + dt/2, dt) may end "
-    "up to dt/2 before t[-1] and np.interp then holds the last grid value, so the last sample lags by up to "
-    "|z'| dt/2 (1.8e-4 m mid-movement)",
-)
-
-
-@pytest.mark.parametrize("t_end", [1.0, pytest.param(0.5004, marks=ROLLOUT_END_BUG)])
+@pytest.mark.parametrize("t_end", [1.0, 0.5004])
 def test_rollout_at_arbitrary_times_is_within_interpolation_error(t_end: float) -> None:
     """Gaps of 1-4 ms, the last sample mid-movement (0.5004 s) or at rest (1 s).
 

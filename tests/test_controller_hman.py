@@ -244,12 +244,6 @@ def test_a_stop_request_halts_within_one_tick(path: str) -> None:
     assert res.time.shape[0] == k + 1 + int(round(0.3 * robot.control_hz))  # hold_s = 0.3 s
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="controller.hman: simulate_iteration(stop_at=k) runs tick k->k+1 with the plan and freezes the "
-    "reference at x[k+1]; IterationStepper.request_stop() at k runs tick k->k+1 in the hold and freezes at x[k] "
-    "(traces differ by 0.3 mm)",
-)
 def test_stepper_and_batch_halt_the_same_way() -> None:
     """A scripted stop at tick k gives the same trace paced (stepper) and fast (batch)."""
     robot, inp, x0 = _nominal_inputs(1)
@@ -263,14 +257,7 @@ def test_stepper_and_batch_halt_the_same_way() -> None:
     np.testing.assert_allclose(res.position, batch.position, rtol=0, atol=1e-9, err_msg="position")
 
 
-PENULTIMATE_STOP_BUG = pytest.mark.xfail(
-    strict=True,
-    reason="controller.hman.simulate_iteration: `if k0 >= n - 1` treats a stop at n-2 as 'nothing left to halt' "
-    "and returns stopped=True with the plan's f_d (and reference) still on at the last tick",
-)
-
-
-@pytest.mark.parametrize("path", [pytest.param("batch", marks=PENULTIMATE_STOP_BUG), "stepper"])
+@pytest.mark.parametrize("path", ["batch", "stepper"])
 def test_a_stop_on_the_penultimate_tick_still_zeroes_the_last_prescribed_force(path: str) -> None:
     robot, inp, x0 = _nominal_inputs(1)
     k = inp.t.shape[0] - 2  # one tick is left after the request
