@@ -20,7 +20,9 @@ constant    magnitude_n                     ``magnitude_n``
 sine        amplitude_n, omega_rad_s        ``amplitude_n * sin(omega_rad_s * t)``
 power       coefficient, exponent           ``coefficient * d^exponent``, ``d`` [m] the
                                             distance travelled from the start along
-                                            the direction of motion (clipped at 0)
+                                            the direction of motion (clipped at 0),
+                                            on the task's nominal path at that moment,
+                                            ramped in over the first 0.1 s
 ==========  ==============================  ==========================================
 
 Direction of motion: in 1-D the sign of ``goal - start``; in 2-D the unit tangent of the
@@ -52,6 +54,8 @@ PROFILE_KINDS = {
     "power": ("coefficient", "exponent"),
 }
 V_EPS_M_S = 0.01
+#: onset ramp of power laws [s]
+POWER_RAMP_S = 0.1
 # The longest reach a power law is checked over: the workspace diagonal [m].
 _MAX_REACH_M = math.hypot(0.342, 0.330)
 
@@ -113,7 +117,10 @@ class Prescription:
             mag = p["amplitude_n"] * np.sin(p["omega_rad_s"] * t)
         else:
             d = np.clip(np.asarray(distance, dtype=float), 0.0, None)
-            mag = p["coefficient"] * d ** p["exponent"]
+            # d^p with p < 1 is infinitely steep at the start: ramp the law in over the first
+            # POWER_RAMP_S (a C2 smoothstep), so no force step is asked of the handle
+            r = np.clip(t / POWER_RAMP_S, 0.0, 1.0)
+            mag = p["coefficient"] * d ** p["exponent"] * r**3 * (10 - 15 * r + 6 * r**2)
         return self.sign * np.clip(mag, -MAX_HANDLE_FORCE_N, MAX_HANDLE_FORCE_N)
 
     def evaluate(

@@ -51,8 +51,10 @@ class Task:
     mass_kg: float
     prescription: Prescription
     demonstrations: tuple = ()  # ((t (n,), x (n, dims)), ...)
-    #: velocity of the task's nominal path on a uniform phase grid (n_p, dims) [m/s]: the mean of
-    #: the demonstrations, or the nominal minimum-jerk reach. It gives f_d its direction in 2-D.
+    #: the task's nominal path on a uniform phase grid, position (n_p, dims) [m] and velocity [m/s]:
+    #: the mean of the demonstrations, or the nominal minimum-jerk reach. It gives a power law its
+    #: distance travelled and, in 2-D, f_d its direction.
+    nominal_position: NDArray[np.float64] | None = None
     nominal_velocity: NDArray[np.float64] | None = None
 
     def grid(self, duration: float | None = None) -> NDArray[np.float64]:
@@ -62,16 +64,19 @@ class Task:
     def desired_force(self, t, x_r, v_r, prescribed: bool) -> NDArray[np.float64]:
         """``f_d`` on a reference, shape (n, dims) [N]. ``t`` is the movement's own time [s].
 
-        In 2-D the direction of motion is the tangent of the task's nominal path at that phase
-        (not of ``v_r``): a property of the task, the same for every learner, and free of the
-        feedback a reference-dependent direction would create. ``v_r`` is used when no nominal
-        path is known.
+        The law is read at that moment of the task's nominal path: its distance travelled (power
+        laws) and, in 2-D, its direction of motion — properties of the task, the same for every
+        learner, known before the iteration, and free of the feedback a reference-dependent law
+        would create (``d^0.2`` is infinitely steep at the start: read on the reference, the only
+        consistent reference jumps 5 mm ahead in the first millisecond). ``x_r``, ``v_r`` are used
+        when no nominal path is known.
         """
         if not prescribed:
             return np.zeros_like(x_r)
-        if self.nominal_velocity is not None and self.dims == 2:
+        if self.nominal_velocity is not None and self.nominal_position is not None:
             grid = np.linspace(0.0, 1.0, self.nominal_velocity.shape[0])
             ph = np.clip(np.asarray(t) / self.iteration_s, 0.0, 1.0)
+            x_r = np.stack([np.interp(ph, grid, self.nominal_position[:, d]) for d in range(self.dims)], axis=1)
             v_r = np.stack([np.interp(ph, grid, self.nominal_velocity[:, d]) for d in range(self.dims)], axis=1)
         return self.prescription.evaluate(t, x_r, v_r, self.start, self.goal)
 
@@ -171,9 +176,13 @@ class PaperILC:
     - **Step 2's parameter scale**: ``upsilon = 0.2`` is 20x the size of ``mu_h = -1/k_h``
       (-0.01 m/N for 100 N/m). ``mu`` is learned in units of ``gain_scale`` (1 cm/N), so the
       printed Adam step applies.
-    - **Step 1's forgetting** ``eps = 0.1`` keeps barely one iteration of memory and oscillates
-      about ``eta_h``; the estimate reported after step 1 is the minimiser of the fitted
-      quadratic over the trials seen (``argmin chi^T sigma``), which is what the RLS model is for.
+    - **The estimates** ``eta_h^`` and ``mu_h^``: with the printed forgetting ``eps = 0.1`` the RLS
+      quadratic remembers barely the last three trials and Adam's normalised step keeps the iterate
+      oscillating about the optimum by about its step size, because ``H`` — an integral of
+      ``|f_e|`` — is V-shaped about its minimum, not quadratic. The value reported at the end of
+      each step is the vertex of ``H ~= a |eta - eta*| + b`` fitted to that step's trials
+      (:meth:`vertex_estimate`), the model the index follows; the iterates themselves are the
+      paper's.
     """
 
     method = "paper-ilc"
@@ -252,21 +261,19 @@ class PaperILC:
         if state["step"] == 1:
             state["eta"] = value
             if state["j"] >= state["step1_iterations"]:
-                state["eta_h"] = self._estimate(trials, rls, lo, hi, value)
+                vertex = self.vertex_estimate(trials)
+                state["eta_h"] = float(np.clip(vertex if vertex is not None else value, lo, hi))
                 state.update(step=2, j=0, rls=None, opt=None, trials=[])
         else:
             state["mu"] = value * state["gain_scale"]
         return state
 
     @staticmethod
-    def gain_estimate(trials) -> float | None:
-        """mu_h^ at the end of step 2 [scaled units], from the trials after the probes.
+    def vertex_estimate(trials) -> float | None:
+        """The step's estimate (its optimisation units) from its trials after the two probes.
 
-        Adam's normalised step keeps the iterate oscillating about ``mu_h`` by about the step
-        size, because ``H`` (an integral of ``|f_e|``, with ``f_e`` proportional to
-        ``mu - mu_h``) is V-shaped about its minimum, not quadratic. The estimate is therefore
-        the vertex of ``H ~= a |mu - mu*| + b`` fitted to the trials (least squares in
-        ``a, b``; a search over ``mu*``) — the model the index actually follows.
+        The vertex of ``H ~= a |v - v*| + b`` fitted by least squares in ``a > 0, b`` with a search
+        over ``v*`` in the trials' range; None with fewer than three trials.
         """
         tr = np.asarray(trials, dtype=float)[2:]
         if tr.shape[0] < 3:
@@ -280,18 +287,6 @@ class PaperILC:
             if coef[0] > 0 and r < best_r:
                 best_r, best_m = r, float(m)
         return best_m
-
-    @staticmethod
-    def _estimate(trials, rls: RLSState, lo: float, hi: float, last: float) -> float:
-        """eta_h^ at the end of step 1: the minimiser of the fitted quadratic when it is convex
-        and inside the trials' range, else the last iterate (Eq. (33))."""
-        s0, s1, s2 = rls.theta
-        xs = [tr[0] for tr in trials]
-        if s2 > 0:
-            v = -s1 / (2 * s2)
-            if min(xs) <= v <= max(xs):
-                return float(np.clip(v, lo, hi))
-        return float(last)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -652,6 +647,10 @@ class Best:
         # tempo the clock is the better phase estimate (no sensor noise in it).
         tempo_varies = any(abs(T / task.iteration_s - 1.0) > 0.01 for T in state.get("durations", []))
         tracking = state["phase_tracking"] and state["K"] is not None and tempo_varies
+        if state.get("comp") is not None and not tracking:
+            # the impedance loop's own repeatable tracking error, learned phase by phase (at a
+            # steady tempo only: it was measured at one tempo and would be wrong at another)
+            x = x - np.asarray(state["comp"], dtype=float).reshape(n, task.dims)
         return Plan({"kind": "samples", "phase": phase.tolist(), "x": x.tolist(), "duration_s": task.iteration_s,
                      "tracking": tracking, "x_h": xh.tolist(), "stiffness": K.tolist(), "prescribed": not ident},
                     not ident, "identification" if ident else "learning", params)
@@ -665,6 +664,16 @@ class Best:
         entry = {"phase": ph.tolist(), "x": x.tolist(), "f": f.tolist(), "w": (w / w.sum()).tolist()}
         state["data"] = state["data"] + [entry]
         state["durations"] = state.get("durations", []) + [T]
+        # Tracking-error ILC: the overdamped impedance loop (poles near -1.5 and -2000 1/s) cannot
+        # follow a reference whose acceleration is unbounded (a d^0.2 law at the start), and the
+        # error it leaves decays over the whole movement; it repeats, so it is learned. With the
+        # reference x_r = x* - c_j the handle misses x* by r_j = e_j - c_j; the integral update
+        # c_{j+1} = c_j + r_j is c_{j+1} = e_j = (x - x_r)(phi). Positions only: no force noise.
+        if not meas.stopped:
+            grid = np.linspace(0.0, 1.0, 1001)
+            ph_e, (e,), _ = _bin_average(phase, [meas.x - meas.x_r], n_bins)
+            e_grid = np.stack([np.interp(grid, ph_e, e[:, d]) for d in range(task.dims)], axis=1)
+            state["comp"] = e_grid.ravel().tolist()
         state["j"] += 1
         return self._fit(task, state)
 

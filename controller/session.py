@@ -58,7 +58,7 @@ class SessionRun:
             dims=sc.dims, start=sc.patient.start.copy(), goal=sc.patient.goal.copy(),
             duration_s=sc.iteration_s, iteration_s=sc.iteration_s, control_hz=sc.robot.control_hz,
             mass_kg=sc.robot.mass_kg, prescription=sc.prescription, demonstrations=sc.demonstrations,
-            nominal_velocity=_nominal_velocity(sc),
+            **_nominal_path(sc),
         )
         if learner_state is not None:
             if not isinstance(learner_state, dict) or learner_state.get("method") != sc.method:
@@ -211,7 +211,7 @@ class SessionRun:
             if s["step"] == 2:
                 from controller.learners import PaperILC
 
-                vertex = PaperILC.gain_estimate(s.get("trials", []))
+                vertex = PaperILC.vertex_estimate(s.get("trials", []))
                 mu = s["mu"] if vertex is None else vertex * s["gain_scale"]
                 out["gain_m_per_n"] = mu
                 if mu < 0:
@@ -244,19 +244,22 @@ class SessionRun:
         }
 
 
-def _nominal_velocity(sc: Scenario) -> np.ndarray:
-    """Velocity of the task's nominal path on 501 phases (the clinic's knowledge of the task)."""
-    phase = np.linspace(0.0, 1.0, 501)
+def _nominal_path(sc: Scenario) -> dict[str, np.ndarray]:
+    """The task's nominal path on 1001 phases (the clinic's knowledge of the task): the DMP of
+    the demonstrations, or the minimum-jerk reach over the nominal iteration."""
+    phase = np.linspace(0.0, 1.0, 1001)
     t = phase * sc.iteration_s
     if sc.demonstrations:
         from controller import dmp as dmp_mod
 
         model = dmp_mod.fit([d[0] for d in sc.demonstrations], [d[1] for d in sc.demonstrations],
                             n_basis=30, alpha=25.0, beta=6.25, c=4.94, tau=sc.iteration_s)
-        return dmp_mod.rollout_states(model, t)[1]
-    from controller.minjerk import minimum_jerk_derivatives
+        x, v, _ = dmp_mod.rollout_states(model, t)
+    else:
+        from controller.minjerk import minimum_jerk_derivatives
 
-    return minimum_jerk_derivatives(t, sc.patient.start, sc.patient.goal, sc.iteration_s)[1]
+        x, v, _ = minimum_jerk_derivatives(t, sc.patient.start, sc.patient.goal, sc.iteration_s)
+    return {"nominal_position": x, "nominal_velocity": v}
 
 
 def _jsonable(v: Any) -> Any:

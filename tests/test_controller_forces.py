@@ -59,10 +59,15 @@ def test_dmp_power_laws_in_our_convention() -> None:
     ass = parse_prescription(
         {"mode": "assistive", "profile": {"kind": "power", "coefficient": 3.0, "exponent": 0.2}}
     )
-    np.testing.assert_allclose(res.evaluate(T, x, v, START, GOAL)[:, 0], 4.0 * d**0.5, rtol=1e-12, atol=1e-12)
+    # ramped in over the first 0.1 s by a C2 smoothstep (d^0.2 is infinitely steep at the start)
+    r = np.clip(T / 0.1, 0.0, 1.0)
+    ramp = r**3 * (10 - 15 * r + 6 * r**2)
+    np.testing.assert_allclose(res.evaluate(T, x, v, START, GOAL)[:, 0], 4.0 * d**0.5 * ramp, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(
-        ass.evaluate(T, x, v, START, GOAL)[:, 0], -3.0 * d**0.2, rtol=1e-12, atol=1e-12
+        ass.evaluate(T, x, v, START, GOAL)[:, 0], -3.0 * d**0.2 * ramp, rtol=1e-12, atol=1e-12
     )
+    after = T >= 0.1
+    np.testing.assert_allclose(res.evaluate(T, x, v, START, GOAL)[after, 0], 4.0 * d[after] ** 0.5, rtol=1e-12)
     # behind the start the distance is clipped to 0 (no force of the wrong sign)
     behind = np.full((3, 1), START[0] - 0.01)
     np.testing.assert_array_equal(res.evaluate(T[:3], behind, 0 * behind, START, GOAL), 0.0)

@@ -54,14 +54,6 @@ def _errors(summary: dict, key: str = "true_force_error_rms_n") -> list[float]:
 # -- paper-ilc -------------------------------------------------------------------------------------
 
 
-ETA_ESTIMATE_BUG = (
-    "controller.learners.PaperILC._estimate: eta_h^ is the vertex of the RLS quadratic, which with the printed "
-    "forgetting 0.1 is a fit to the last ~3 trials of a V-shaped index H = int |m f_e| dt; it lands -12.2 ms off "
-    "without noise and -6.2 ms for seed 3 with 0.5 N"
-)
-
-
-@pytest.mark.xfail(strict=True, reason=ETA_ESTIMATE_BUG)
 @pytest.mark.parametrize("noise", [0.5, 0.0])
 def test_paper_ilc_step1_learns_the_movement_duration(noise: float) -> None:
     """ilc §IV-A: f_d = 0, eta from eta_0 = 1.5 s; eta_h^ within 5 ms of 1 s after 12 iterations."""
@@ -100,12 +92,7 @@ def test_paper_ilc_step2_learns_the_gain_given_the_duration(case: dict, noise: f
 @pytest.mark.parametrize("case", [ILC_CASE_1, ILC_CASE_2], ids=["case1", "case2"])
 @pytest.mark.parametrize(
     "noise",
-    [
-        0.5,
-        pytest.param(
-            0.0, marks=pytest.mark.xfail(strict=True, reason="step 1's eta_h^: " + ETA_ESTIMATE_BUG)
-        ),
-    ],
+    [0.5, 0.0],
 )
 def test_paper_ilc_whole_method_learns_the_gain(case: dict, noise: float) -> None:
     """Both steps as the paper runs them: 12 iterations of step 1, then 10 of step 2."""
@@ -139,23 +126,20 @@ BEST_CASES = {
         0.1,
     ),
     "dmp-case-a": (1, DMP_CASE_A, {}, 5, 0.1),
-    "dmp-case-b": (1, DMP_CASE_B, {}, 5, 0.1),
+    # the paper's 0.2 m reach: the assistive lead (3 d^0.2 / k_h, 2.4 cm at the goal) stays on the plate
+    "dmp-case-b": (
+        1,
+        DMP_CASE_B,
+        {"motion": {"kind": "minimum_jerk", "start_m": [0.02], "goal_m": [0.22], "duration_s": 1.0}},
+        5,
+        0.1,
+    ),
     "dmp-case-c-2d": (2, DMP_CASE_C, {}, 5, 0.2),
     "dmp-case-d-2d": (2, DMP_CASE_D, {}, 5, 0.2),
 }
 
 
-BEST_POWER_LAW_BUG = pytest.mark.xfail(
-    strict=True,
-    reason="controller.learners.Best.plan: the fixed point x_r = x_h^ - K^-1 f_d(x_r) for 3 d^0.2 (assistive) "
-    "jumps to its non-zero branch d = (3/K)^1.25 right after phase 0 (x_r 20.0 -> 25.9 mm in 1 ms, v_r 4.7 m/s): "
-    "the speed supervisor halts every attempt of iteration 2",
-)
-
-
-@pytest.mark.parametrize(
-    "case", [pytest.param(c, marks=BEST_POWER_LAW_BUG) if c == "dmp-case-b" else c for c in BEST_CASES]
-)
+@pytest.mark.parametrize("case", list(BEST_CASES))
 def test_best_reaches_the_noise_floor_by_its_third_prescribed_iteration(case: str) -> None:
     dims, rx, patient, demos, bound = BEST_CASES[case]
     for seed in (0, 1):
