@@ -8,8 +8,11 @@ against a fresh database, and drives it with concurrent HTTP clients:
 2. **session creation**: ``POST /sessions`` from ``--clients`` clients (each one also queues a
    1-iteration session for the runner);
 3. **reads at a fixed 100 requests/s while a session runs** — open loop, latency measured from each
-   request's scheduled send time (no coordinated omission), while the runner simulates a long
-   2-D session in the server. Target: p99 < 50 ms.
+   request's scheduled send time (no coordinated omission), while the runner simulates sessions as
+   fast as it can (the worst case: a simulation worker busy all the time). Target: p99 < 50 ms.
+
+``srv CPU`` is the CPU time the server process spent per request [ms] — with the machine's load
+average printed beside it, it tells a slow machine from a slow server.
 
 Run: ``python -m benchmarks.bench_api [--backends sqlite,postgresql] [--seconds 5]``.
 PostgreSQL is reached at ``PHRI_BENCH_POSTGRES_URL`` (default ``postgresql+psycopg://postgres@127.0.0.1:5432/test``);
@@ -30,7 +33,7 @@ import time
 import uuid
 from collections.abc import Awaitable, Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +53,7 @@ class Stats:
     errors: int
     seconds: float
     latencies_ms: np.ndarray
+    server_cpu_ms: float | None = None  # CPU the server process spent per request [ms]
 
     @property
     def rate(self) -> float:
@@ -61,11 +65,24 @@ class Stats:
     def row(self) -> str:
         return (
             f"{self.label:<44} {self.n:>6} {self.errors:>4} {self.rate:>9.1f} {self.pct(50):>8.1f} "
-            f"{self.pct(99):>8.1f} {self.latencies_ms.max(initial=0):>8.1f}"
+            f"{self.pct(99):>8.1f} {self.latencies_ms.max(initial=0):>8.1f} "
+            f"{self.server_cpu_ms if self.server_cpu_ms is not None else float('nan'):>9.2f}"
         )
 
 
-HEADER = f"{'':<44} {'n':>6} {'err':>4} {'req/s':>9} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}"
+HEADER = f"{'':<44} {'n':>6} {'err':>4} {'req/s':>9} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'srv CPU':>9}"
+
+
+def _cpu_ms(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [ms] (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) * 1000.0 / os.sysconf("SC_CLK_TCK")
+
+
+async def _measured(pid: int, coro: Awaitable[Stats]) -> Stats:
+    before = _cpu_ms(pid)
+    st = await coro
+    return replace(st, server_cpu_ms=(_cpu_ms(pid) - before) / max(st.n, 1))
 
 
 # -- databases and the server process ----------------------------------------------------------
@@ -160,7 +177,7 @@ def _free_port() -> int:
 
 
 @contextmanager
-def _server(url: str, data_dir: Path) -> Iterator[str]:
+def _server(url: str, data_dir: Path) -> Iterator[tuple[str, int]]:
     port = _free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("PHRI_")}
     env.update(
@@ -199,7 +216,7 @@ def _server(url: str, data_dir: Path) -> Iterator[str]:
             if proc.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError("phri serve did not start")
             time.sleep(0.1)
-        yield base
+        yield base, proc.pid
     finally:
         proc.send_signal(signal.SIGINT)
         try:
@@ -272,7 +289,7 @@ async def open_loop(
     return Stats(label, n, int((~ok).sum()), seconds, lat)
 
 
-async def _bench_backend(base: str, n_clients: int, seconds: float) -> list[Stats]:
+async def _bench_backend(base: str, server_pid: int, n_clients: int, seconds: float) -> list[Stats]:
     limits = httpx.Limits(max_connections=1, max_keepalive_connections=1)
     async with httpx.AsyncClient(base_url=base, timeout=30) as c0:
         r = await c0.post("/api/v1/auth/login", json={"username": "bench", "password": PASSWORD})
@@ -327,10 +344,17 @@ async def _bench_backend(base: str, n_clients: int, seconds: float) -> list[Stat
 
     clients = [httpx.AsyncClient(base_url=base, timeout=30, limits=limits) for _ in range(n_clients)]
     try:
-        out = [await closed_loop(f"reads, {n_clients} clients, closed loop", clients, seconds, read)]
+        out = [
+            await _measured(
+                server_pid, closed_loop(f"reads, {n_clients} clients, closed loop", clients, seconds, read)
+            )
+        ]
         out.append(
-            await closed_loop(
-                f"POST /sessions, {n_clients} clients", clients, seconds, create, max_requests=200
+            await _measured(
+                server_pid,
+                closed_loop(
+                    f"POST /sessions, {n_clients} clients", clients, seconds, create, max_requests=200
+                ),
             )
         )
         async with httpx.AsyncClient(base_url=base, timeout=30) as c0:  # let the runner drain the queue
@@ -357,7 +381,10 @@ async def _bench_backend(base: str, n_clients: int, seconds: float) -> list[Stat
                 "status"
             ] == "queued":
                 await asyncio.sleep(0.05)
-            stats = await open_loop("reads at 100 req/s while a session runs", clients, 100.0, seconds, read)
+            stats = await _measured(
+                server_pid,
+                open_loop("reads at 100 req/s while a session runs", clients, 100.0, seconds, read),
+            )
             states = [(await c0.get(f"/api/v1/sessions/{i}", headers=auth)).json() for i in long_ids]
             running = any(st["status"] == "running" for st in states)
             done = sum(st["completed_iterations"] for st in states)
@@ -382,9 +409,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     for backend in args.backends.split(","):
         with tempfile.TemporaryDirectory() as tmp, _database(backend, Path(tmp)) as url:
             _seed(url, Path(tmp))
-            with _server(url, Path(tmp)) as base:
-                results = asyncio.run(_bench_backend(base, args.clients, args.seconds))
-        print(f"\n== {backend} ==")
+            load_before = os.getloadavg()[0]
+            with _server(url, Path(tmp)) as (base, server_pid):
+                results = asyncio.run(_bench_backend(base, server_pid, args.clients, args.seconds))
+            load_after = os.getloadavg()[0]
+        print(
+            f"\n== {backend} ==  (machine: {os.cpu_count()} CPUs, 1-min load {load_before:.1f} → {load_after:.1f})"
+        )
         print(HEADER)
         for st in results:
             print(st.row() if st.n else st.label)

@@ -21,11 +21,15 @@ if TYPE_CHECKING:
 _READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 
-def get_settings(request: Request) -> Settings:
+# The accessors are ``async``: they do no I/O, and FastAPI runs a plain ``def`` dependency in its
+# thread pool — a thread hop per request for nothing.
+
+
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_database(request: Request) -> Database:
+async def get_database(request: Request) -> Database:
     return request.app.state.db
 
 
@@ -36,7 +40,7 @@ def get_db(request: Request) -> Iterator[Session]:
         yield session
 
 
-def get_runner(request: Request) -> SessionRunner:
+async def get_runner(request: Request) -> SessionRunner:
     return request.app.state.runner
 
 

@@ -16,7 +16,7 @@ from server.errors import Forbidden, Unauthorized
 bearer = HTTPBearer(auto_error=False, description="The `access_token` from `POST /api/v1/auth/login`.")
 
 
-def get_hasher(request: Request) -> PasswordHasher:
+async def get_hasher(request: Request) -> PasswordHasher:
     return request.app.state.hasher
 
 
@@ -34,9 +34,10 @@ def get_current_user(
     user = db.get(User, claims.user_id)
     if user is None or not user.is_active or user.token_version != claims.version:
         raise Unauthorized("token no longer valid: log in again")
-    # End this read's transaction: on SQLite a writing request's transaction (and its write lock)
-    # then starts at the service's first statement, not here.
-    db.commit()
+    if request.method not in ("GET", "HEAD", "OPTIONS"):
+        # End this read's transaction: on SQLite a writing request's transaction (and its write
+        # lock) then starts at the service's first statement, not here.
+        db.commit()
     return user
 
 
@@ -44,7 +45,7 @@ CurrentUser = Annotated[User, Depends(get_current_user)]
 HasherDep = Annotated[PasswordHasher, Depends(get_hasher)]
 
 
-def require_admin(user: CurrentUser) -> User:
+async def require_admin(user: CurrentUser) -> User:
     if user.role != "admin":
         raise Forbidden("this needs an admin account")
     return user
