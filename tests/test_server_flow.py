@@ -125,7 +125,11 @@ def test_whole_flow(api) -> None:
     # the next session of that prescription warm-starts from it, and makes version 2
     s2 = api.start_session(h, pid, rx["id"], method="paper-dmp", iterations=2, seed=12)
     assert s2["warm_start_trajectory_id"] == v1["id"]
-    assert s2["scenario"]["warm_start"] == v1["parameters"]
+    assert s2["scenario"]["warm_start"] == {"learned_trajectory_id": v1["id"]}
+    from server.sessions.models import TherapySession
+
+    with api.app.state.db.session(write=False) as db:  # what the learner was given
+        assert db.get(TherapySession, s2["id"]).scenario["warm_start"] == v1["parameters"]
     assert api.wait(h, s2["id"])["status"] == "completed"
     versions = [
         t["version"]

@@ -79,7 +79,7 @@ class SessionRead(Schema):
 
 class SessionDetail(SessionRead):
     scenario: dict[str, Any] = Field(
-        description="The scenario the learner runs (demonstration samples omitted)."
+        description="The scenario the learner runs; demonstration samples omitted, the warm start by reference."
     )
 
 

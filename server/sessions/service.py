@@ -179,8 +179,18 @@ def to_read(db: Session, sess: TherapySession) -> SessionRead:
     return SessionRead(**_read_fields(sess, _iterations(db, [sess.id])[sess.id]))
 
 
+def public_scenario(sess: TherapySession) -> dict[str, Any]:
+    """The stored scenario, its warm start shown by reference (the learner state it carries can be large)."""
+    scenario = dict(sess.scenario)
+    if scenario.get("warm_start") is not None:
+        scenario["warm_start"] = {"learned_trajectory_id": sess.warm_start_trajectory_id}
+    return scenario
+
+
 def to_detail(db: Session, sess: TherapySession) -> SessionDetail:
-    return SessionDetail(**_read_fields(sess, _iterations(db, [sess.id])[sess.id]), scenario=sess.scenario)
+    return SessionDetail(
+        **_read_fields(sess, _iterations(db, [sess.id])[sess.id]), scenario=public_scenario(sess)
+    )
 
 
 def list_for_patient(
