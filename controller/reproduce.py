@@ -31,9 +31,9 @@ Choices the papers leave open (documented, not tuned to the result)
 - dmp study patient: stiffness 200 N/m (1-D) and ``[[200, 40], [40, 150]]`` N/m (2-D), 0.5 N
   sensor noise; the intended path is a minimum-jerk reach of 0.2 m in x (and +0.1 m in y in
   2-D) over 10 s with smooth bumps (zero at both ends), given as 20 Hz samples.
-- dmp demonstrations: :func:`controller.patient.record_demonstrations` (5, at 50 Hz), each cut
-  to its movement (the recorder pads 10 % of rest after it), so the DMP's ``tau`` (the mean
-  demonstration duration) is the printed 10 s.
+- dmp demonstrations: :func:`controller.patient.record_demonstrations` (5, at 50 Hz, seed
+  ``seed + 7919`` as the scenario parser would use), each lasting its movement, so the DMP's
+  ``tau`` (the mean demonstration duration) is the printed 10 s (with no speed variation).
 - dmp-trajectory-learning's laws are written in our sign convention (DESIGN.md §2): resistive
   ``-4 x^0.5`` is ``resistive, power(4, 0.5)`` in the distance from the start.
 - ``paper-dmp`` options per case are the printed ones, read as the PaperDMP docstring says:
@@ -61,7 +61,7 @@ import numpy as np
 
 __all__ = [
     "ILC_CASES", "DMP_CASES", "ILC_METHODS", "DMP_METHODS", "PAPER", "TARGETS",
-    "irregular_path", "ilc_scenario", "dmp_scenario", "run_session", "RunResult",
+    "irregular_path", "ilc_scenario", "dmp_scenario", "paper_scenarios", "run_session", "RunResult",
     "study_ilc", "study_dmp", "study_robustness", "headline", "write_figures", "main",
 ]
 
@@ -80,12 +80,12 @@ DMP_DEMOS = 5
 DMP_K_1D = 200.0
 DMP_K_2D = [[200.0, 40.0], [40.0, 150.0]]
 
-ILC_CASES = {
+ILC_CASES: dict[str, dict[str, Any]] = {
     "IV-A": {"mode": "none"},
     "case1": {"mode": "resistive", "profile": {"kind": "sine", "amplitude_n": 5.0, "omega_rad_s": 0.5}},
     "case2": {"mode": "resistive", "profile": {"kind": "sine", "amplitude_n": 5.0, "omega_rad_s": math.pi / 2}},
 }
-DMP_CASES = {
+DMP_CASES: dict[str, dict[str, Any]] = {
     "a": {"mode": "resistive", "profile": {"kind": "power", "coefficient": 4.0, "exponent": 0.5}},
     "b": {"mode": "assistive", "profile": {"kind": "power", "coefficient": 3.0, "exponent": 0.2}},
     "c": {"mode": "resistive", "profile": {"kind": "constant", "magnitude_n": 4.0}},
@@ -104,19 +104,19 @@ ILC_METHODS = ("paper-ilc", "p2p-ilc", "fixed-impedance", "best")
 DMP_METHODS = ("paper-dmp", "p2p-ilc", "fixed-impedance", "best")
 
 #: What the papers report (for the headline table).
-PAPER = {
+PAPER: dict[str, Any] = {
     "eta_h_s": 0.9991, "eta_h_iterations": 8,
     "mu_converged_iteration": {"case1": 7, "case2": 10},
     "force_error_n": {"a": 0.1, "b": 0.1, "c": 0.2, "d": 0.2},
 }
 #: The issue's targets.
-TARGETS = {
+TARGETS: dict[str, Any] = {
     "eta_abs_error_s": 0.005, "mu_rel_error": 0.05,
     "best_force_error_n": {1: 0.1, 2: 0.2}, "best_prescribed_iteration": 3, "best_max_iterations": 6,
     "best_speed_factor": 2.0,
 }
 
-ROBUST_CONDITIONS = {
+ROBUST_CONDITIONS: dict[str, dict[str, float]] = {
     "noise": {},
     "tremor 1 N 8 Hz": {"tremor_n": 1.0},
     "speed +-10 %": {"speed_variation": 0.1},
@@ -189,8 +189,7 @@ def _demonstrations(patient: dict[str, Any], dims: int, seed: int) -> list[dict[
     model = parse_patient(patient, dims)
     demos = []
     for t, x in record_demonstrations(model, dims, DMP_DEMOS, seed + 7919, rate_hz=50.0):
-        keep = t <= t[-1] / 1.1 + 1e-9  # the recorder pads 10 % of rest: keep the movement (tau = 10 s)
-        demos.append({"t_s": np.round(t[keep], 4).tolist(), "x_m": np.round(x[keep], 4).tolist()})
+        demos.append({"t_s": np.round(t, 4).tolist(), "x_m": np.round(x, 4).tolist()})
     return demos
 
 
@@ -219,6 +218,13 @@ def dmp_scenario(case: str, method: str, *, seed: int = 0, iterations: int = DMP
         "learner": {"method": method, "options": options},
         "demonstration_data": _demonstrations(patient, dims, seed),
     }
+
+
+def paper_scenarios() -> dict[str, dict[str, Any]]:
+    """One scenario per paper case with the paper's method (``examples/scenarios/<name>.json``)."""
+    out = {f"ilc_{case}": ilc_scenario(case, "paper-ilc") for case in ILC_CASES}
+    out.update({f"dmp_case_{case}": dmp_scenario(case, "paper-dmp") for case in DMP_CASES})
+    return out
 
 
 # -- running -------------------------------------------------------------------------------------
@@ -343,17 +349,20 @@ def study_robustness(*, seeds: int = 5, quick: bool = False) -> list[RunResult]:
     for family, case in ROBUST_SCENARIOS:
         methods = ILC_METHODS if family == "ilc" else DMP_METHODS
         for condition, kw in conditions.items():
+            sv, tremor = kw.get("speed_variation", 0.0), kw.get("tremor_n", 0.0)
             for method in methods:
                 for seed in range(seeds):
                     if family == "ilc":
                         if quick:
                             n1 = 8
                             sc = ilc_scenario(case, method, seed=seed, step1_iterations=n1,
-                                              iterations=2 * n1 if method == "paper-ilc" else 6, **kw)
+                                              iterations=2 * n1 if method == "paper-ilc" else 6,
+                                              speed_variation=sv, tremor_n=tremor)
                         else:
-                            sc = ilc_scenario(case, method, seed=seed, **kw)
+                            sc = ilc_scenario(case, method, seed=seed, speed_variation=sv, tremor_n=tremor)
                     else:
-                        sc = dmp_scenario(case, method, seed=seed, iterations=6 if quick else DMP_ITERATIONS, **kw)
+                        sc = dmp_scenario(case, method, seed=seed, iterations=6 if quick else DMP_ITERATIONS,
+                                          speed_variation=sv, tremor_n=tremor)
                     runs.append(_run("robustness", f"{family}-{case}", method, seed, condition, sc, False))
     return runs
 
@@ -506,9 +515,13 @@ def headline(runs: list[RunResult]) -> dict[str, Any]:
                     cell["best_worst_3rd_n"] = max((c["worst_to_6_n"] for c in checks if c.get("worst_to_6_n") is not None),
                                                     default=None)
                     if condition == "speed +-20 %":
+                        failed = [{"seed": r.seed, "value_n": c.get("worst_to_6_n"), "aborted": r.summary.get("aborted")}
+                                  for r, c in zip(sel, checks, strict=True) if not c["pass"]]
+                        values = [c["worst_to_6_n"] for c in checks if c.get("worst_to_6_n") is not None]
                         targets.append({"name": f"best within 2x of target at speed +-20 %, {key} (worst of {len(sel)} seeds)",
-                                        "value": cell["best_worst_3rd_n"], "target": checks[0]["target_n"], "unit": "N",
-                                        "pass": all(c["pass"] for c in checks)})
+                                        "value": max(values) if len(values) == len(checks) else None,
+                                        "target": checks[0]["target_n"], "unit": "N", "pass": not failed,
+                                        "failed_seeds": failed})
                 table[condition][method] = cell
         if any(table.values()):
             out["robustness"][key] = table
@@ -837,7 +850,13 @@ def format_table(head: dict[str, Any]) -> str:
             lines.append(f"  {condition:18s}" + cells)
     lines.append("targets:")
     for t in head["targets"]:
-        lines.append(f"  [{'ok' if t['pass'] else 'MISSED'}] {t['name']}: {_f(t['value'], '.4g')} (target {t['target']})")
+        extra = ""
+        if t.get("failed_seeds"):
+            extra = "; failing seeds: " + ", ".join(
+                f"{f['seed']} ({'halted: ' + f['aborted'] if f['aborted'] else _f(f['value_n'], '.4g') + ' N'})"
+                for f in t["failed_seeds"])
+        value = "—" if t["value"] is None else format(t["value"], ".4g")
+        lines.append(f"  [{'ok' if t['pass'] else 'MISSED'}] {t['name']}: {value} (target {t['target']}){extra}")
     return "\n".join(lines)
 
 

@@ -1,0 +1,110 @@
+"""``phri reproduce --quick``: the files it writes and the issue's targets on its headline.
+
+Oracle: the issue's targets on seeded scenarios (convergence), checked on the numbers
+``controller.reproduce.main`` itself reports:
+
+- ``paper-ilc`` on ilc-prescribed-force §IV: ``|eta_h^ - eta_h| <= 5 ms`` after 12 iterations and
+  ``mu_h^`` within 5 % of ``-1/k_h`` in cases 1 and 2;
+- ``best`` on both papers' scenarios with 0.5 N sensor noise: true force error RMS <= 0.1 N (1-D) /
+  0.2 N (2-D) at the 3rd iteration with the prescribed force on (and every later one), that
+  iteration being at most the 6th in all; with a +-20 % tempo change, within 2x of that.
+The targets are the issue's; they are never loosened here.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from controller import reproduce
+
+CONTRACT_ITERATION_FIELDS = {"index", "phase", "duration_s", "performance_index", "force_error_rms_n",
+                             "true_force_error_rms_n", "parameters"}
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("reproduce")
+    assert reproduce.main(out, quick=True) == 0
+    return out, json.loads((out / "summary.json").read_text())
+
+
+def _target(summary: dict, name_start: str) -> dict:
+    found = [t for t in summary["headline"]["targets"] if t["name"].startswith(name_start)]
+    assert found, f"no headline target named {name_start!r}"
+    return found[0]
+
+
+def test_writes_summary_and_figures(result):
+    out, summary = result
+    assert summary["quick"] is True
+    expected = {"ilc_IV-A.png", "ilc_case1.png", "ilc_case2.png", "ilc_methods.png", "dmp_demonstrations.png",
+                "dmp_case_a.png", "dmp_case_b.png", "dmp_case_c.png", "dmp_case_d.png", "dmp_methods.png",
+                "robustness.png"}
+    assert expected <= set(summary["figures"])
+    for name in expected:
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    assert set(summary["headline"]) >= {"ilc", "dmp", "robustness", "targets"}
+
+
+def test_every_run_is_recorded_without_traces(result):
+    _, summary = result
+    studies = {(r["study"], r["case"], r["method"]) for r in summary["runs"]}
+    for case in ("case1", "case2"):
+        for method in reproduce.ILC_METHODS:
+            assert ("ilc", case, method) in studies
+    for case in reproduce.DMP_CASES:
+        for method in reproduce.DMP_METHODS:
+            assert ("dmp", case, method) in studies
+    assert any(r["study"] == "robustness" for r in summary["runs"])
+    for run in summary["runs"]:
+        assert run["iterations"], run["scenario"]
+        for it in run["iterations"]:
+            assert CONTRACT_ITERATION_FIELDS <= set(it)
+            assert "traces" not in it
+
+
+def test_headline_sits_beside_the_papers(result):
+    _, summary = result
+    head = summary["headline"]
+    assert head["ilc"]["IV-A"]["paper_eta_hat_s"] == 0.9991
+    assert head["ilc"]["case1"]["paper_converged_iteration"] == 7
+    assert head["ilc"]["case2"]["paper_converged_iteration"] == 10
+    assert {case: row["paper_force_error_n"] for case, row in head["dmp"].items()} == {
+        "a": 0.1, "b": 0.1, "c": 0.2, "d": 0.2}
+    for row in head["dmp"].values():
+        assert set(row["final_true_force_error_n"]) == set(reproduce.DMP_METHODS)
+    assert head["dmp"]["a"]["dmp_tau_s"] == pytest.approx(10.0, abs=0.05)  # the printed tau = 10
+
+
+def test_paper_ilc_estimates_eta_h_within_5_ms(result):
+    _, summary = result
+    step1 = summary["headline"]["ilc"]["IV-A"]
+    assert step1["iterations"] == 12
+    assert abs(step1["eta_hat_s"] - reproduce.ETA_H_S) <= 0.005
+
+
+@pytest.mark.parametrize("case", ["case1", "case2"])
+def test_paper_ilc_estimates_mu_h_within_5_percent(result, case):
+    _, summary = result
+    row = summary["headline"]["ilc"][case]
+    assert row["iterations"] == 12
+    assert row["mu_hat_m_per_n"] == pytest.approx(reproduce.MU_H, rel=0.05)
+
+
+@pytest.mark.parametrize("name", ["best, ilc case1", "best, ilc case2", "best, dmp case a", "best, dmp case b",
+                                  "best, dmp case c", "best, dmp case d"])
+def test_best_reaches_the_force_by_the_third_prescribed_iteration(result, name):
+    _, summary = result
+    t = _target(summary, name)
+    assert t["iteration"] is not None and t["iteration"] <= 6, t
+    assert t["value"] is not None and t["value"] <= t["target"], t
+
+
+@pytest.mark.parametrize("key", ["ilc-case2", "dmp-a", "dmp-c"])
+def test_best_within_twice_the_target_at_20_percent_speed_variation(result, key):
+    _, summary = result
+    t = _target(summary, f"best within 2x of target at speed +-20 %, {key}")
+    assert t["pass"], t
