@@ -96,7 +96,10 @@ class SessionRun:
     # -- iterations --------------------------------------------------------------------------
 
     def _rng(self, index: int) -> np.random.Generator:
-        return np.random.default_rng([self.scenario.seed, index])
+        # a retry after a safety halt is another movement of the patient, not a replay of the same one
+        attempt = getattr(self, "consecutive_halts", 0)
+        key = [self.scenario.seed, index] if attempt == 0 else [self.scenario.seed, index, attempt]
+        return np.random.default_rng(key)
 
     def prepare(self) -> PreparedIteration:
         """Plan the next iteration and draw this movement of the patient."""

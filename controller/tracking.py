@@ -37,7 +37,9 @@ __all__ = ["TrackingConfig", "tracked_reference"]
 
 @dataclass(frozen=True)
 class TrackingConfig:
-    omega_n_rad_s: float = 20.0  # PLL natural frequency (tuned on ilc §IV-B with ±20 % tempo, 0.5 N noise)
+    #: PLL natural frequency [rad/s]; None scales it with the movement: 20 T^-0.8 (T in s), tuned
+    #: with +-20 % tempo and 0.5 N noise on ilc §IV-B (T = 1 s: 20 rad/s) and dmp case c (T = 10 s: 3.2)
+    omega_n_rad_s: float | None = None
     block: int = 10  # control ticks per phase update
     eps_frac: float = 0.1  # slope regulariser, a fraction of the path's peak slope
 
@@ -79,7 +81,8 @@ def tracked_reference(
     dxh = np.gradient(x_int, phase_grid, axis=0)
     eps = (cfg.eps_frac * float(np.max(np.linalg.norm(dxh, axis=1)))) ** 2 + 1e-12
     kinv = np.linalg.inv(stiffness_est)
-    kp, ki = 2.0 * cfg.omega_n_rad_s, cfg.omega_n_rad_s**2
+    w_n = cfg.omega_n_rad_s if cfg.omega_n_rad_s is not None else 20.0 * duration_s**-0.8
+    kp, ki = 2.0 * w_n, w_n**2
     sys = discretize(*_closed_loop(robot.kd, robot.cd, stiffness_true, robot.mass_kg), dt)
     m = robot.mass_kg
 
@@ -127,7 +130,11 @@ def tracked_reference(
         slope = interp(np.array([ph_mid]), dxh)[0]
         delta = float(slope @ (xh_meas - interp(np.array([ph_mid]), x_int)[0])) / (float(slope @ slope) + eps)
         tb = dt * (k1 - k0)
-        phi = phi + omega * tb + kp * delta * tb
+        # the phase never runs backwards, nor faster than 2.5x the plan: a patient's tempo within a
+        # movement is bounded, and a bad force reading (a wrong stiffness, a push) cannot send
+        # the reference back to the start
+        rate = float(np.clip(omega + kp * delta, 0.4 / duration_s, 2.5 / duration_s))
+        phi = phi + rate * tb
         omega = float(np.clip(omega + ki * delta * tb, 0.4 / duration_s, 2.5 / duration_s))
         phi = float(np.clip(phi, phase_grid[0], phase_grid[-1]))
         k0 = k1
