@@ -21,6 +21,7 @@ implementations so a busy machine slows both alike.
 
 from __future__ import annotations
 
+import functools
 import statistics
 import time
 from collections.abc import Callable
@@ -139,10 +140,8 @@ def update_times(repeats: int = 21) -> list[dict[str, Any]]:
                 state = session.learner_state()
                 key = "last" if last else "first"
                 learner, task = session.learner, session.task
-                row[f"update_{key}_s"] = _median_time(
-                    lambda learner=learner, task=task, state=state, meas=meas: learner.update(task, state, meas), repeats)
-                row[f"plan_{key}_s"] = _median_time(
-                    lambda learner=learner, task=task, state=state: learner.plan(task, state), repeats)
+                row[f"update_{key}_s"] = _median_time(functools.partial(learner.update, task, state, meas), repeats)
+                row[f"plan_{key}_s"] = _median_time(functools.partial(learner.plan, task, state), repeats)
             try:
                 session.run_iteration()
             except SafetyLimitError:  # the session gave up (p2p-ilc's reference drifts): time what it did

@@ -29,6 +29,7 @@ Where a dimension starts and ends at one place (``|z_g - z_0| < 1 mm``), the fac
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -110,8 +111,27 @@ def basis(n_basis: int, c: float) -> tuple[NDArray[np.float64], NDArray[np.float
 
 
 def forcing_basis(t: NDArray[np.float64], n_basis: int, c: float, tau: float) -> NDArray[np.float64]:
-    """``psi_i(s) / sum psi(s) * s`` on the time grid, shape (n_steps, n_basis) (Eq. (13) without xi)."""
-    s = np.exp(-c * np.asarray(t, dtype=float) / tau)  # tau s' = -c s, s(0) = 1
+    """``psi_i(s) / sum psi(s) * s`` on the time grid, shape (n_steps, n_basis) (Eq. (13) without xi).
+
+    On a uniform grid from 0 the (read-only) result is cached: every iteration of a session rolls
+    its DMP out on the same grid.
+    """
+    t = np.asarray(t, dtype=float)
+    n = t.shape[0]
+    if n > 2 and t[0] == 0.0 and _uniform(t):
+        return _forcing_basis_uniform(n, float(t[1] - t[0]), n_basis, float(c), float(tau))
+    return _forcing_basis(t, n_basis, c, tau)
+
+
+@functools.lru_cache(maxsize=16)
+def _forcing_basis_uniform(n: int, dt: float, n_basis: int, c: float, tau: float) -> NDArray[np.float64]:
+    out = _forcing_basis(dt * np.arange(n, dtype=np.float64), n_basis, c, tau)
+    out.setflags(write=False)
+    return out
+
+
+def _forcing_basis(t: NDArray[np.float64], n_basis: int, c: float, tau: float) -> NDArray[np.float64]:
+    s = np.exp(-c * t / tau)  # tau s' = -c s, s(0) = 1
     mu, b = basis(n_basis, c)
     psi = np.exp(-0.5 * b * (s[:, None] - mu) ** 2)  # (14)
     return psi / np.maximum(psi.sum(axis=1, keepdims=True), 1e-300) * s[:, None]

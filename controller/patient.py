@@ -13,6 +13,7 @@ None of this is visible to a learner: it sees the handle position and the force 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -106,11 +107,15 @@ class PatientModel:
         t = np.asarray(t, dtype=float) / speed_factor
         if self.motion_kind == "minimum_jerk":
             return minimum_jerk(t, self.start, self.goal, self.duration_s)
+        interp = self._interpolator
+        return np.asarray(interp(np.clip(t, 0.0, interp.x[-1])))
+
+    @functools.cached_property
+    def _interpolator(self) -> scipy.interpolate.PchipInterpolator:
+        """The sampled path as a shape-preserving cubic (built once per patient)."""
         assert self.samples_t is not None and self.samples_x is not None
         ts = self.samples_t - self.samples_t[0]
-        interp = scipy.interpolate.PchipInterpolator(ts, self.samples_x, axis=0, extrapolate=False)
-        x = interp(np.clip(t, 0.0, ts[-1]))
-        return np.asarray(x)
+        return scipy.interpolate.PchipInterpolator(ts, self.samples_x, axis=0, extrapolate=False)
 
     def realize(self, t: NDArray[np.float64], speed_factor: float, rng: np.random.Generator) -> Realization:
         n = t.shape[0]

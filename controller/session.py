@@ -17,6 +17,7 @@ Two ways to run an iteration:
 from __future__ import annotations
 
 import copy
+import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -71,6 +72,7 @@ class SessionRun:
                 self._state = self._warm(self._state, sc.warm_start)
             self.completed = 0
         self.total = sc.iterations
+        self._plan_memo: tuple | None = None
 
     # -- warm start (ilc-prescribed-force Remark 5) ------------------------------------------
 
@@ -126,7 +128,12 @@ class SessionRun:
                 real.f_tremor, real.noise, sc.patient.stiffness, real.x_h[0],
             )
         else:
-            x_r, v_r, a_r = plans.evaluate(plan.plan, t, desired_force=desired)
+            key = (json.dumps(plan.plan, sort_keys=True), t.shape[0], float(t[-1]))
+            if self._plan_memo is not None and self._plan_memo[0] == key:
+                x_r, v_r, a_r = self._plan_memo[1]  # an unchanged plan on the same grid
+            else:
+                x_r, v_r, a_r = plans.evaluate(plan.plan, t, desired_force=desired)
+                self._plan_memo = (key, (x_r, v_r, a_r))
         clamped = clamp_to_workspace(x_r)
         if not np.array_equal(clamped, x_r):  # a clamped sample holds still
             moved = np.any(clamped != x_r, axis=1)
