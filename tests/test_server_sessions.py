@@ -333,3 +333,20 @@ def test_safety_halts_are_retried_then_end_the_session(api, halts, status) -> No
     else:
         assert s["completed_iterations"] == 1 and "halted iteration 2 3 times" in s["error"]
         assert api.client.get(f"/api/v1/patients/{pid}/trajectories", headers=h).json()["total"] == 1
+
+
+def test_pooled_iterations_carry_the_cores_halt_count() -> None:
+    """A rebuilt run keeps counting consecutive safety halts (a retry draws a new movement)."""
+    from controller.session import SessionRun
+    from server.sessions import compute
+
+    scenario = {
+        "seed": 3,
+        "dims": 1,
+        "iterations": 2,
+        "learner": {"method": "best", "options": {}},
+        "demonstration_data": [],
+    }
+    state = SessionRun(scenario).learner_state()
+    ok, record, new_state, completed, halts = compute._iterate(scenario, state, 2)
+    assert ok == "ok" and not record["stopped"] and completed == 1 and halts == 0

@@ -55,16 +55,19 @@ def _open(scenario: dict[str, Any], state: dict[str, Any] | None) -> tuple[Any, 
     return ("ok", run.total, run.completed, run.learner_state())
 
 
-def _iterate(scenario: dict[str, Any], state: dict[str, Any]) -> tuple[Any, ...]:
+def _iterate(scenario: dict[str, Any], state: dict[str, Any], halts: int) -> tuple[Any, ...]:
     from controller.errors import ControllerError
     from controller.session import SessionRun
 
     try:
         run = SessionRun(scenario, learner_state=state)
+        # The core counts consecutive safety halts on the run object (a retry draws a new movement,
+        # the third halt in a row ends the session); carry the count across rebuilt runs.
+        run.consecutive_halts = halts  # type: ignore[attr-defined]
         record = run.run_iteration()
     except ControllerError as exc:
         return _error(exc)
-    return ("ok", record, run.learner_state(), run.completed)
+    return ("ok", record, run.learner_state(), run.completed, getattr(run, "consecutive_halts", 0))
 
 
 def _learned(scenario: dict[str, Any], state: dict[str, Any]) -> tuple[Any, ...]:
@@ -147,9 +150,12 @@ class PooledSessionRun:
         self._pool = pool
         self._scenario = scenario
         self.total, self.completed, self._state = pool.call(_open, scenario, learner_state)
+        self.consecutive_halts = 0
 
     def run_iteration(self) -> dict[str, Any]:
-        record, self._state, self.completed = self._pool.call(_iterate, self._scenario, self._state)
+        record, self._state, self.completed, self.consecutive_halts = self._pool.call(
+            _iterate, self._scenario, self._state, self.consecutive_halts
+        )
         return record
 
     def learner_state(self) -> dict[str, Any]:
