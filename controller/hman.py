@@ -403,10 +403,10 @@ class IterationStepper:
         return self.k >= end - 1
 
     def request_stop(self, reason: str = "stop") -> None:
+        """Halt at the next tick; safe to call from another thread while :meth:`step` runs."""
         if not self._stop_requested:
-            self._stop_requested = True
             self.stop_reason = reason
-            self.stop_index = self.k
+            self._stop_requested = True
 
     def _ref(self, k: int):
         if self._freeze is not None:
@@ -446,6 +446,8 @@ class IterationStepper:
             raise InputError("stepper", "the iteration is over")
         k = self.k
         if self._stop_requested and self._freeze is None:
+            # the tick the halt takes effect on is the stop index (as the batch path records it)
+            self.stop_index = k
             self._freeze = self._s[: self.n].copy()
             self._hold_end = min(self.n_steps, k + 1 + max(2, int(round(self._hold_s * self.robot.control_hz))))
         if self._freeze is None:

@@ -197,8 +197,9 @@ def test_the_force_law_preview_is_the_papers_law(api: Api, therapist: dict[str, 
         10 * tau**3 - 15 * tau**4 + 6 * tau**5
     )  # the minimum-jerk reach (ilc-prescribed-force Eq. (39))
     np.testing.assert_allclose(body["distance_m"], d, atol=1e-5)
+    r01 = np.clip(tau / 0.1, 0.0, 1.0)  # power laws ramp in over 0.1 s (controller.forces.POWER_RAMP_S)
     np.testing.assert_allclose(
-        body["f_d_n"], 4.0 * np.sqrt(d), atol=2e-3
+        body["f_d_n"], 4.0 * np.sqrt(d) * r01**3 * (10 - 15 * r01 + 6 * r01**2), atol=2e-3
     )  # dmp-trajectory-learning's 4 d^0.5
     assert body["f_d_n"][-1] == pytest.approx(4.0 * math.sqrt(0.3), abs=2e-3)
     r = preview(api, therapist, p["id"], "none", {"kind": "constant", "magnitude_n": 3.0})
