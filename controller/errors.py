@@ -16,6 +16,9 @@ class ControllerError(Exception):
         self.message = message
         super().__init__(f"{field}: {message}")
 
+    def __reduce__(self):  # survive pickling (worker processes) with field and message intact
+        return (type(self), (self.field, self.message))
+
 
 class InputError(ControllerError, ValueError):
     """A value is invalid (NaN, out of range, wrong type)."""
