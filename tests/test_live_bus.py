@@ -31,8 +31,17 @@ class Ev:
 
 
 def tick(k: int, fh: tuple[float, float] = (1.0, 0.0), halted: bool = False) -> dict[str, Any]:
-    return {"run": 1, "k": k, "t": k * 1e-3, "halted": halted, "late_s": 2e-6, "x": np.array([0.1, 0.2]),
-            "x_r": np.array([0.1, 0.2]), "f_h": np.array(fh), "f_d": np.array([-3.0, -4.0])}
+    return {
+        "run": 1,
+        "k": k,
+        "t": k * 1e-3,
+        "halted": halted,
+        "late_s": 2e-6,
+        "x": np.array([0.1, 0.2]),
+        "x_r": np.array([0.1, 0.2]),
+        "f_h": np.array(fh),
+        "f_d": np.array([-3.0, -4.0]),
+    }
 
 
 def ring(ts: list[float]) -> np.ndarray:
@@ -48,8 +57,17 @@ def ring(ts: list[float]) -> np.ndarray:
 def running_bus(sid: int = 7, total: int = 3) -> StateBus:
     bus = StateBus()
     bus.on_event(Ev("status", sid, 2, "running", 0, total))
-    bus.set_context(sid, pace="realtime", method="best", mode="assistive", dims=2, start=np.array([0.0, 0.0]),
-                    goal=np.array([0.3, 0.4]), iteration_s=2.0, rest_s=1.0)
+    bus.set_context(
+        sid,
+        pace="realtime",
+        method="best",
+        mode="assistive",
+        dims=2,
+        start=np.array([0.0, 0.0]),
+        goal=np.array([0.3, 0.4]),
+        iteration_s=2.0,
+        rest_s=1.0,
+    )
     return bus
 
 
@@ -103,7 +121,9 @@ def test_a_late_reader_catches_up_on_the_whole_trace_then_gets_only_new_rows() -
     for i in range(10):
         bus.ingest(7, tick(10 * (i + 1)), ring([0.01 * (i + 1)]))
     it, cur, rows = bus.rows_since(7, None, 0)
-    assert it == 1 and cur == 10 and [r[0] for r in rows] == pytest.approx([0.01 * (i + 1) for i in range(10)])
+    assert (
+        it == 1 and cur == 10 and [r[0] for r in rows] == pytest.approx([0.01 * (i + 1) for i in range(10)])
+    )
     bus.ingest(7, tick(110), ring([0.11, 0.12]))
     it, cur, rows = bus.rows_since(7, it, cur)
     assert cur == 12 and [r[0] for r in rows] == pytest.approx([0.11, 0.12])
@@ -120,8 +140,16 @@ def test_iterations_progress_and_time_left() -> None:
     assert v["phase"] == "moving" and v["iteration"] == 1
     # this movement (2 s) + 2 more iterations of rest + movement (3 s each)
     assert v["time_left_s"] == pytest.approx(2.0 + 2 * 3.0, abs=0.1)
-    rec = {"index": 1, "phase": "learning", "duration_s": 2.0, "performance_index": 0.5, "force_error_rms_n": 1.2,
-           "true_force_error_rms_n": 1.1, "stopped": False, "traces": {}}
+    rec = {
+        "index": 1,
+        "phase": "learning",
+        "duration_s": 2.0,
+        "performance_index": 0.5,
+        "force_error_rms_n": 1.2,
+        "true_force_error_rms_n": 1.1,
+        "stopped": False,
+        "traces": {},
+    }
     bus.end(7, {"late_max_ms": 0.1}, {"t_s": [0.0, 1.0], "x_m": [[0.0, 0.0], [0.3, 0.4]]})
     bus.on_event(Ev("iteration", 7, 2, "running", 1, 3, rec))
     bus.resting(7, 1.0)
@@ -141,8 +169,13 @@ def test_a_fast_session_shows_its_last_iteration_whole() -> None:
     t = np.linspace(0, 1, 1001)
     x_h = np.stack([0.3 * t, 0.0 * t], axis=1)
     f = np.tile([-2.0, 0.0], (1001, 1))
-    rec = {"index": 1, "performance_index": 0.1, "force_error_rms_n": 0.2, "stopped": False,
-           "traces": {"t_s": t, "x_m": x_h, "x_h_m": x_h, "f_h_n": f, "f_d_n": f}}
+    rec = {
+        "index": 1,
+        "performance_index": 0.1,
+        "force_error_rms_n": 0.2,
+        "stopped": False,
+        "traces": {"t_s": t, "x_m": x_h, "x_h_m": x_h, "f_h_n": f, "f_d_n": f},
+    }
     bus.on_event(Ev("iteration", 9, 2, "running", 1, 2, rec))
     it, cur, rows = bus.rows_since(9, None, 0)
     assert it == 1 and 300 <= len(rows) <= 402 and rows[0][1] == pytest.approx(-2.0)
@@ -163,8 +196,21 @@ def test_loop_timing_aggregates_every_tick() -> None:
     for i in range(3):
         lat = np.full(1000, 1e-5)
         lat[i] = 2e-3 * (i + 1)
-        stats = LoopStats(1000, 1e-3, 1.0, 0.2, 1e-5, 1e-5, float(lat.max()), int(np.sum(lat >= 1e-3)), 0, 0, 0,
-                          1 if i == 2 else None, 3e-4 if i == 2 else None)
+        stats = LoopStats(
+            1000,
+            1e-3,
+            1.0,
+            0.2,
+            1e-5,
+            1e-5,
+            float(lat.max()),
+            int(np.sum(lat >= 1e-3)),
+            0,
+            0,
+            0,
+            1 if i == 2 else None,
+            3e-4 if i == 2 else None,
+        )
         timing.add(stats, lat)
     s = timing.summary()
     assert s["ticks"] == 3000 and s["iterations"] == 3

@@ -26,10 +26,18 @@ SCENARIO: dict[str, Any] = {
     "dims": 2,
     "iterations": 3,
     "learner": {"method": "best"},
-    "prescription": {"mode": "assistive", "profile": {"kind": "sine", "amplitude_n": 5.0, "omega_rad_s": 3.0}},
+    "prescription": {
+        "mode": "assistive",
+        "profile": {"kind": "sine", "amplitude_n": 5.0, "omega_rad_s": 3.0},
+    },
     "patient": {
         "stiffness_n_per_m": [[150.0, 20.0], [20.0, 90.0]],
-        "motion": {"kind": "minimum_jerk", "start_m": [0.07, 0.115], "goal_m": [0.27, 0.215], "duration_s": 0.5},
+        "motion": {
+            "kind": "minimum_jerk",
+            "start_m": [0.07, 0.115],
+            "goal_m": [0.27, 0.215],
+            "duration_s": 0.5,
+        },
         "sensor_noise_n": 0.4,
         "tremor": {"amplitude_n": 0.3, "frequency_hz": 6.0},
     },
@@ -45,7 +53,9 @@ def proc() -> Iterator[L.LoopProcess]:
         p.close()
 
 
-def pace(proc: L.LoopProcess, stepper: Any, *, stop_after_s: float | None = None) -> tuple[Any, L.LoopStats, Any]:
+def pace(
+    proc: L.LoopProcess, stepper: Any, *, stop_after_s: float | None = None
+) -> tuple[Any, L.LoopStats, Any]:
     run_id = proc.start(stepper)
     t0 = time.monotonic()
     stopped = False
@@ -69,7 +79,9 @@ def test_a_paced_iteration_is_the_batch_simulation_on_the_wall_clock(proc: L.Loo
     wall = time.perf_counter() - t0
     batch = simulate_iteration(run.scenario.robot, prep.inputs, prep.x0)
     res = paced.result()
-    np.testing.assert_allclose(res.position, batch.position, rtol=0, atol=1e-9)  # [m]; round-off of two evaluations
+    np.testing.assert_allclose(
+        res.position, batch.position, rtol=0, atol=1e-9
+    )  # [m]; round-off of two evaluations
     np.testing.assert_allclose(res.force_measured, batch.force_measured, rtol=0, atol=1e-6)  # [N]
     n = prep.inputs.t.shape[0]
     assert stats.ticks == n - 1 == lateness.shape[0]
@@ -110,7 +122,9 @@ def test_a_stop_halts_the_robot_at_the_next_tick(proc: L.LoopProcess) -> None:
     k = res.stop_index
     assert k is not None and 100 < k < 400
     # from the halting tick on: the reference is frozen where the handle was, f_d = 0
-    np.testing.assert_array_equal(res.reference[k + 1 :], np.broadcast_to(res.position[k], res.reference[k + 1 :].shape))
+    np.testing.assert_array_equal(
+        res.reference[k + 1 :], np.broadcast_to(res.position[k], res.reference[k + 1 :].shape)
+    )
     assert np.all(res.force_desired[k + 1 :] == 0.0)
     # it then holds (0.3 s), not the rest of the movement
     assert stats.ticks == k + 300
@@ -176,7 +190,9 @@ def test_deadlines_are_absolute_so_sleep_overshoot_does_not_drift() -> None:
     st = CountingStepper(fake, 1001)
     buf = np.zeros(L.HEADER + 200 * L.RING_COLS)
     t_start = fake.now
-    stats, lateness = L.run_paced(st, buf, 1, spin_s=1e-4, ring_rows=200, clock=fake.clock, sleep=fake.sleep, cpu_clock=fake.cpu)
+    stats, lateness = L.run_paced(
+        st, buf, 1, spin_s=1e-4, ring_rows=200, clock=fake.clock, sleep=fake.sleep, cpu_clock=fake.cpu
+    )
     times = np.asarray(st.times) - t_start
     deadlines = np.arange(1, 1001) * 1e-3
     # each tick started at its own deadline plus at most the overshoot beyond the spin margin
@@ -195,7 +211,15 @@ def test_a_stall_moves_the_schedule_instead_of_bursting() -> None:
     st = CountingStepper(fake, 601)
     buf = np.zeros(L.HEADER + 100 * L.RING_COLS)
     stats, lateness = L.run_paced(
-        st, buf, 1, spin_s=1e-4, max_lag_s=0.05, ring_rows=100, clock=fake.clock, sleep=fake.sleep, cpu_clock=fake.cpu
+        st,
+        buf,
+        1,
+        spin_s=1e-4,
+        max_lag_s=0.05,
+        ring_rows=100,
+        clock=fake.clock,
+        sleep=fake.sleep,
+        cpu_clock=fake.cpu,
     )
     assert stats.reanchors == 1
     assert stats.late_max_s == pytest.approx(0.1, abs=2e-3)
@@ -210,8 +234,15 @@ def test_a_stall_moves_the_schedule_instead_of_bursting() -> None:
 def test_a_torn_snapshot_is_never_returned() -> None:
     buf = np.zeros(L.HEADER)
     assert L.read_snapshot(buf, 2) is None  # nothing written yet
-    s = {"k": 5, "t": 0.005, "x": np.array([0.1, 0.2]), "x_r": np.array([0.1, 0.2]),
-         "f_h": np.array([1.0, 2.0]), "f_d": np.array([-1.0, 0.0]), "halted": False}
+    s = {
+        "k": 5,
+        "t": 0.005,
+        "x": np.array([0.1, 0.2]),
+        "x_r": np.array([0.1, 0.2]),
+        "f_h": np.array([1.0, 2.0]),
+        "f_d": np.array([-1.0, 0.0]),
+        "halted": False,
+    }
     L._write_snapshot(buf, s, 1e-5)
     snap = L.read_snapshot(buf, 2)
     assert snap is not None and snap["k"] == 5 and snap["f_h"].tolist() == [1.0, 2.0]

@@ -106,6 +106,7 @@ class StateBus:
         self._threads: dict[int, int] = {}
         self._display: int | None = None
         self.streams_open = 0
+        self.draining = threading.Event()  # set when the server shuts down: streams end
 
     # -- the runner's events -----------------------------------------------------------------
     def on_event(self, ev: Any) -> None:

@@ -3,6 +3,8 @@
 * the :class:`~server.live.bus.StateBus`, subscribed to the runner's events;
 * the :class:`~server.live.pacer.LivePacer` as the runner's ``"realtime"`` pace, with a pool of
   control-loop processes (as many as the runner has workers; started on first use);
+* on SIGINT/SIGTERM, the live streams end at once (:func:`_drain_on_signals`), so a restart is
+  not held up by open dashboards;
 * viser on ``PHRI_VISER_HOST:PHRI_VISER_PORT`` exactly — start-up fails if that port is taken —
   and the thread that draws the bus into it (``PHRI_VISER_ENABLED=false`` leaves viser out).
 
@@ -14,7 +16,9 @@ one when the runner, shut down next, has stopped its iteration).
 from __future__ import annotations
 
 import logging
-from collections.abc import AsyncIterator
+import signal
+import threading
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from typing import Any
@@ -41,6 +45,36 @@ class Live:
     updater: Any | None = None
 
 
+def _drain_on_signals(bus: StateBus) -> Callable[[], None]:
+    """Chain a handler before uvicorn's on SIGINT/SIGTERM that ends the live streams; returns the undo.
+
+    Uvicorn installs its handlers with ``signal.signal`` before the lifespan starts (main thread
+    only); elsewhere (a TestClient's thread) there is nothing to chain and nothing is done.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    previous: dict[int, Any] = {}
+
+    def handler(sig: int, frame: Any) -> None:
+        bus.draining.set()
+        prev = previous.get(sig)
+        if callable(prev):
+            prev(sig, frame)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        prev = signal.getsignal(sig)
+        if callable(prev):
+            previous[sig] = prev
+            signal.signal(sig, handler)
+
+    def undo() -> None:
+        for sig, prev in previous.items():
+            if signal.getsignal(sig) is handler:
+                signal.signal(sig, prev)
+
+    return undo
+
+
 @asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings = app.state.settings
@@ -56,6 +90,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     pacer = LivePacer(bus, pool, rest_s=settings.realtime_rest_s)
     live = Live(live_settings, bus, pacer, pool)
     unsubscribe = runner.subscribe(bus.on_event)
+    undo_signals = _drain_on_signals(bus)
     previous = runner.pacers.get("realtime")
     runner.pacers["realtime"] = pacer
     if live_settings.live_prewarm:
@@ -72,6 +107,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         app.state.live = live
         yield
     finally:
+        bus.draining.set()
+        undo_signals()
         app.state.live = None
         if live.updater is not None:
             live.updater.stop()

@@ -273,6 +273,10 @@ def dashboard(request: Request) -> HTMLResponse:
             "Cache-Control": "no-cache",
             "X-Content-Type-Options": "nosniff",
             "Referrer-Policy": "no-referrer",
+            # The viser iframe (same host, another port) is *same-site*: without this the browser runs
+            # it in the dashboard's process and its WebGL loop starves the dashboard's main thread
+            # (measured with software WebGL: 200-330 ms stalls, 60-80 ms with it).
+            "Origin-Agent-Cluster": "?1",
         },
     )
 

@@ -35,6 +35,8 @@ PLATE_M = (0.342, 0.330)
 MID_Y = PLATE_M[1] / 2
 N_PER_M = 0.01  # arrow length per newton [m/N]
 HANDLE_H = 0.045
+# No shadow maps: cheaper to draw (tablets, software WebGL), and a flat plate reads as well without.
+NO_SHADOW: dict[str, Any] = {"cast_shadow": False, "receive_shadow": False}
 
 INTENDED = (86, 180, 233)  # sky blue
 REFERENCE = (230, 159, 0)  # orange
@@ -67,9 +69,19 @@ class HmanScene:
         cx, cy = w / 2, h / 2
         sc.set_up_direction("+z")
         sc.add_box(
-            "/hman/base", color=(70, 76, 84), dimensions=(w + 0.09, h + 0.08, 0.02), position=(cx, cy, -0.022)
+            "/hman/base",
+            color=(70, 76, 84),
+            dimensions=(w + 0.09, h + 0.08, 0.02),
+            position=(cx, cy, -0.022),
+            **NO_SHADOW,
         )
-        sc.add_box("/hman/plate", color=(236, 238, 240), dimensions=(w, h, 0.012), position=(cx, cy, -0.006))
+        sc.add_box(
+            "/hman/plate",
+            color=(236, 238, 240),
+            dimensions=(w, h, 0.012),
+            position=(cx, cy, -0.006),
+            **NO_SHADOW,
+        )
         sc.add_grid(
             "/hman/grid",
             width=w,
@@ -88,12 +100,14 @@ class HmanScene:
                 color=(120, 128, 136),
                 dimensions=(w + 0.06, 0.016, 0.02),
                 position=(cx, y, 0.01),
+                **NO_SHADOW,
             )
         self.carriage = sc.add_box(
             "/hman/carriage",
             color=(150, 158, 166),
             dimensions=(0.014, h + 0.066, 0.012),
             position=(cx, cy, 0.026),
+            **NO_SHADOW,
         )
         self.handle = sc.add_cylinder(
             "/hman/handle",
@@ -102,6 +116,7 @@ class HmanScene:
             color=(40, 44, 52),
             position=(cx, MID_Y, HANDLE_H / 2),
             wxyz=(1.0, 0.0, 0.0, 0.0),
+            **NO_SHADOW,
         )
         empty = _segments(np.array([[cx, cy], [cx, cy]]), MID_Y, 0.002)
         self.intended = sc.add_line_segments("/paths/intended", empty, INTENDED, thickness=0.004)
@@ -110,7 +125,12 @@ class HmanScene:
         for node in (self.intended, self.reference, self.learned):
             node.visible = False
         self.ref_marker = sc.add_icosphere(
-            "/markers/reference", radius=0.008, color=REFERENCE, position=(cx, MID_Y, 0.004), visible=False
+            "/markers/reference",
+            radius=0.008,
+            color=REFERENCE,
+            position=(cx, MID_Y, 0.004),
+            visible=False,
+            **NO_SHADOW,
         )
         self.forces = sc.add_arrows(
             "/forces",

@@ -13,11 +13,14 @@ tick      ``{tick, iteration, from, rows}`` — the latest control tick (handle,
           along the movement, halted) and the new 100 Hz trace rows ``[t, f_h, f_d]`` of the
           iteration from row ``from``. At most ``stream_hz`` per second; superseded ticks are dropped
 end       ``{status}`` — the session is over; the stream closes (a client should not reconnect)
+restart   the server is shutting down; the stream closes (reconnect: it will be back)
 expired   the login token expired; the stream closes (log in again)
 ========  =========================================================================================
 
 A client that falls behind gets the newest tick and the rows it missed of the running
-iteration, never a backlog of frames. When the client goes away the generator is closed
+iteration, never a backlog of frames. On SIGINT/SIGTERM every stream ends with ``restart`` at its
+next frame, so uvicorn's graceful shutdown does not wait for them (DESIGN.md §8: it would wait
+until ``timeout_graceful_shutdown`` and cancel them, and the lifespan's cleanup would start late). When the client goes away the generator is closed
 (Starlette cancels it on disconnect) and the bus's open-stream count goes down.
 """
 
@@ -68,6 +71,9 @@ async def session_events(
         rows_iteration: int | None = None
         cursor = 0
         while True:
+            if bus.draining.is_set():
+                yield _event("restart", {"detail": "the server is shutting down; reconnect"})
+                return
             if time.time() >= expires_at:
                 yield _event("expired", {"detail": "the login token expired: log in again"})
                 return

@@ -534,9 +534,10 @@ function renderProgress() {
   const active = d.status === "running" || d.status === "queued";
   let text;
   if (active) {
-    const phase = d.phase === "resting" && d.phase_left_s !== null
-      ? `resting — next movement in ${Math.max(0, Math.ceil(d.phase_left_s - elapsed))} s` : PHASES[d.phase] || d.phase;
-    text = `Session ${d.session_id} · iteration ${Math.max(1, k || 1)} of ${total} · ${phase}` + (left !== null ? ` · about ${clock(left)} left` : "");
+    const where = d.phase === "resting"
+      ? `${d.completed} of ${total} done · resting` + (d.phase_left_s !== null ? ` — next movement in ${Math.max(0, Math.ceil(d.phase_left_s - elapsed))} s` : "")
+      : `iteration ${Math.max(1, k || 1)} of ${total} · ${PHASES[d.phase] || d.phase}`;
+    text = `Session ${d.session_id} · ${where}` + (left !== null ? ` · about ${clock(left)} left` : "");
   } else {
     text = `Session ${d.session_id} ${d.status}: ${d.completed} of ${total} iterations completed.` + (d.error ? ` ${d.error}` : "");
   }
@@ -553,8 +554,15 @@ function onTick(d) {
     state.forcePlot.reset(state.lastState && state.lastState.plan && state.lastState.plan.index === d.iteration ? state.lastState.plan : null, d.rows);
   } else state.forcePlot.extend(d.rows);
   if (d.tick) {
-    $("force-readout").textContent = `t ${fmt(d.tick.t, 2)} s · f_h ${fmt(d.tick.f_h, 1)} N · f_d ${fmt(d.tick.f_d, 1)} N` + (d.tick.halted ? " · HALTED" : "");
+    state.tick = d.tick;
+    if (!state.readoutTimer) state.readoutTimer = setTimeout(renderReadout, 100);  // text at <= 10 Hz
   }
+}
+
+function renderReadout() {
+  state.readoutTimer = null;
+  const t = state.tick;
+  if (t) $("force-readout").textContent = `t ${fmt(t.t, 2)} s · f_h ${fmt(t.f_h, 1)} N · f_d ${fmt(t.f_d, 1)} N` + (t.halted ? " · HALTED" : "");
 }
 
 function onEnd(d) {

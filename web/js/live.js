@@ -68,10 +68,12 @@ export class LiveStream {
             let data;
             try { data = JSON.parse(ev.data); } catch { continue; }
             if (ev.event === "end" || ev.event === "expired") this.ended = true;
+            if (ev.event === "restart") { this.controller.abort(); break; }  // the server goes down: reconnect
             this.h.onEvent(ev.event, data);
             if (ev.event === "expired") { this.h.onUnauthorized(); return; }
           }
           if (this.ended || this.closed) { this.controller.abort(); return; }
+          if (this.controller.signal.aborted) break;
         }
       } catch (e) {
         if (this.closed) return;

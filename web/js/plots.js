@@ -59,10 +59,15 @@ export function demoPlot(el, data, dims) {
 }
 
 // -- the live force plot ---------------------------------------------------------------------
+// The stream brings up to 60 frames a second; the plot redraws at most 10 times a second (an SVG
+// redraw costs milliseconds of the page's main thread, which a tablet cannot spend 60 times a second).
+const REDRAW_MS = 100;
+
 export class ForcePlot {
-  constructor(el) { this.el = el; this.key = null; this.reset(null); }
+  constructor(el) { this.el = el; this.pending = []; this.timer = null; this.reset(null); }
 
   reset(plan, rows = []) {
+    this.pending = [];
     const duration = plan ? plan.duration_s : (rows.length ? rows[rows.length - 1][0] : 1);
     plot(this.el, [
       { x: plan ? plan.t_s : [], y: plan ? plan.f_d_n : [], name: "f<sub>d</sub> planned", mode: "lines", line: { color: C.planned, width: 2, dash: "dot" } },
@@ -72,6 +77,15 @@ export class ForcePlot {
   }
 
   extend(rows) {
+    if (!rows.length) return;
+    this.pending.push(...rows);
+    if (this.timer === null) this.timer = setTimeout(() => requestAnimationFrame(() => this.flush()), REDRAW_MS);
+  }
+
+  flush() {
+    this.timer = null;
+    const rows = this.pending;
+    this.pending = [];
     if (!rows.length || !ready() || !this.el.data) return;
     const t = rows.map((r) => r[0]);
     window.Plotly.extendTraces(this.el, { x: [t, t], y: [rows.map((r) => r[2]), rows.map((r) => r[1])] }, [1, 2]);
