@@ -502,7 +502,7 @@ class Best:
 
     method = "best"
     OPTIONS = {"n_basis", "stiffness_prior", "prior_weight", "eta0", "identification", "n_bins",
-               "phase_tracking", "tracking_gain"}
+               "phase_tracking", "memory"}
 
     def init(self, task: Task, options: dict[str, Any]) -> dict[str, Any]:
         _known_options(options, self.OPTIONS, self.method)
@@ -515,7 +515,7 @@ class Best:
             "identification": bool(_opt(options, "identification", True)),
             "n_bins": int(_opt(options, "n_bins", 400, lo=20, hi=5000)),
             "phase_tracking": bool(_opt(options, "phase_tracking", True)),
-            "tracking_gain": float(_opt(options, "tracking_gain", 1.0, lo=0, hi=10)),
+            "memory": int(_opt(options, "memory", 6, lo=2, hi=100)),
             "data": [],
             "K": None, "zeta": None,
             "eta": float(_opt(options, "eta0", task.duration_s, lo=0.2, hi=30)),
@@ -581,9 +581,13 @@ class Best:
         data = self._arrays(state)
         if state["prior"] is None and state["data"]:
             # eta: a bounded 1-D search around the current estimate (profile least squares)
-            # the profile residual is not unimodal far from the optimum: grid first, then Brent
-            lo, hi = max(0.2, 0.4 * state["eta"]), min(30.0, 2.5 * state["eta"])
-            grid = np.geomspace(lo, hi, 41)
+            # the profile residual is not unimodal far from the optimum: a grid first, then Brent;
+            # once eta is found, the next iterations only refine it (Brent within +-3 %)
+            if state.get("eta_found"):
+                grid = np.array([0.97, 1.0, 1.03]) * state["eta"]
+            else:
+                lo, hi = max(0.2, 0.4 * state["eta"]), min(30.0, 2.5 * state["eta"])
+                grid = np.geomspace(lo, hi, 41)
             cost = [self._solve(task, state, e, data)[2] for e in grid]
             k = int(np.argmin(cost))
             res = scipy.optimize.minimize_scalar(
@@ -599,6 +603,8 @@ class Best:
             sigma2 = max(best_cost, 1e-12)
             if current - best_cost > 10.0 * sigma2 * 2 / n_eff:
                 state["eta"] = best_eta
+                if 0 < k < grid.shape[0] - 1:  # an interior optimum: found, from now on refined
+                    state["eta_found"] = True
         K, zeta, _ = self._solve(task, state, None, data)
         w_min = np.linalg.eigvalsh(K).min()
         if w_min < 5.0:  # not identified or implausible: keep the prior stiffness
@@ -662,7 +668,9 @@ class Best:
         n_bins = min(state["n_bins"], meas.t.shape[0])
         ph, (x, f), w = _bin_average(phase, [meas.x, meas.f_h], n_bins)
         entry = {"phase": ph.tolist(), "x": x.tolist(), "f": f.tolist(), "w": (w / w.sum()).tolist()}
-        state["data"] = state["data"] + [entry]
+        # the newest ``memory`` iterations: enough to average the noise, and the state (and so a
+        # saved session) stays bounded in size
+        state["data"] = (state["data"] + [entry])[-state.get("memory", 6) :]
         state["durations"] = state.get("durations", []) + [T]
         # Tracking-error ILC: the overdamped impedance loop (poles near -1.5 and -2000 1/s) cannot
         # follow a reference whose acceleration is unbounded (a d^0.2 law at the start), and the
