@@ -126,8 +126,9 @@ def test_a_stop_halts_the_robot_at_the_next_tick(proc: L.LoopProcess) -> None:
         res.reference[k + 1 :], np.broadcast_to(res.position[k], res.reference[k + 1 :].shape)
     )
     assert np.all(res.force_desired[k + 1 :] == 0.0)
-    # it then holds (0.3 s), not the rest of the movement
-    assert stats.ticks == k + 300
+    # it then holds (0.3 s), not the rest of the movement (nor past the iteration's last sample:
+    # this movement lasts 0.5 s, so a stop after 0.2 s may reach the end first)
+    assert stats.ticks == min(k + 300, prep.inputs.t.shape[0] - 1)
     record = run.finish_iteration(prep, paced)
     assert record["stopped"] is True and run.completed == 0
 
