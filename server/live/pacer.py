@@ -54,6 +54,20 @@ class LoopTiming:
             self._items.clear()
             self._ticks = 0
 
+    def lateness(self) -> list[np.ndarray]:
+        """Each kept iteration's tick lateness [s]."""
+        with self._lock:
+            return [lat for _, lat in self._items]
+
+    def stops(self) -> list[tuple[int, float]]:
+        """``(ticks, seconds)`` from each stop request to the halting tick, oldest first."""
+        with self._lock:
+            return [
+                (s.stop_latency_ticks, s.stop_latency_s or 0.0)
+                for s, _ in self._items
+                if s.stop_latency_ticks is not None
+            ]
+
     def summary(self) -> dict[str, Any]:
         with self._lock:
             items = list(self._items)

@@ -23,6 +23,18 @@ ADMIN = ("admin", "admin-password-1234")
 THERAPIST = ("therapist", "therapist-password-1234")
 
 
+# Linux: the server gets SIGTERM when the process that started it dies (no orphaned servers).
+_BOOT = (
+    "import ctypes, runpy, signal, sys\n"
+    "try:\n"
+    "    ctypes.CDLL(None).prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG\n"
+    "except (OSError, AttributeError):\n"
+    "    pass\n"
+    "sys.argv = ['uvicorn', *sys.argv[1:]]\n"
+    "runpy.run_module('uvicorn', run_name='__main__')\n"
+)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -66,8 +78,8 @@ class ServerProcess:
         self.proc = subprocess.Popen(
             [
                 sys.executable,
-                "-m",
-                "uvicorn",
+                "-c",
+                _BOOT,
                 "server.app:create_app",
                 "--factory",
                 "--host",
