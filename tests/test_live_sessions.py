@@ -168,6 +168,17 @@ def test_fast_sessions_are_not_paced(api: Api, therapist: dict[str, str]) -> Non
     assert api.app.state.live.bus.rows_since(s["id"], None, 0)[0] == 4
 
 
+def test_realtime_sessions_rest_two_seconds_unless_configured(monkeypatch: pytest.MonkeyPatch) -> None:
+    from server.config import Settings
+    from server.live.lifespan import DEFAULT_REST_S, rest_s
+
+    monkeypatch.delenv("PHRI_REALTIME_REST_S", raising=False)
+    assert rest_s(Settings()) == DEFAULT_REST_S == 2.0
+    assert rest_s(Settings(realtime_rest_s=0.0)) == 0.0  # set: even to no rest at all
+    monkeypatch.setenv("PHRI_REALTIME_REST_S", "0.7")
+    assert rest_s(Settings()) == 0.7
+
+
 # -- previews -----------------------------------------------------------------------------------
 
 

@@ -2,7 +2,8 @@
 
 The viser host and port, and the rest between the iterations of a realtime session, are the
 server's settings (:class:`server.config.Settings`: ``PHRI_VISER_HOST``, ``PHRI_VISER_PORT``,
-``PHRI_REALTIME_REST_S``). These are the live domain's own:
+``PHRI_REALTIME_REST_S`` — when that one is not set, realtime sessions rest 2 s between
+movements: :data:`server.live.lifespan.DEFAULT_REST_S`). These are the live domain's own:
 
 ==========================  =====================================================  =========
 variable                    meaning                                                default
@@ -15,8 +16,9 @@ variable                    meaning                                             
 ``PHRI_LIVE_PRIORITY``      the loop process's scheduling: ``realtime``            ``realtime``
                             (SCHED_FIFO), ``high`` (nice −10) or ``normal``; falls
                             back to the next when the OS refuses
-``PHRI_LIVE_PREWARM``       start a control-loop process with the app, so the       ``true``
-                            first realtime session need not wait for one
+``PHRI_LIVE_PREWARM``       start a control-loop process with the app (otherwise   ``false``
+                            it starts when a dashboard opens, or with the first
+                            realtime session)
 ``PHRI_LIVE_MAX_LAG_S``     a tick later than this re-anchors the schedule        ``0.05``
                             (after a stall, no burst of catch-up ticks)
 ==========================  =====================================================  =========
@@ -46,7 +48,7 @@ class LiveSettings(BaseSettings):
     live_priority: Literal["realtime", "high", "normal"] = Field(
         default="realtime", description="Scheduling of the control-loop process (falls back if refused)."
     )
-    live_prewarm: bool = Field(default=True, description="Start a control-loop process with the app.")
+    live_prewarm: bool = Field(default=False, description="Start a control-loop process with the app.")
     live_max_lag_s: float = Field(
         default=0.05, ge=0.005, le=1.0, description="A lag beyond this re-anchors the schedule [s]."
     )

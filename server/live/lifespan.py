@@ -33,6 +33,17 @@ from server.live.pacer import LivePacer
 
 log = logging.getLogger("phri.live")
 
+DEFAULT_REST_S = 2.0
+
+
+def rest_s(settings: Any) -> float:
+    """The rest between realtime iterations: ``PHRI_REALTIME_REST_S`` when it is set, else
+    :data:`DEFAULT_REST_S` (a patient rests between movements; the server's own default of 0 is for
+    its stand-in pacer)."""
+    if "realtime_rest_s" in settings.model_fields_set:
+        return float(settings.realtime_rest_s)
+    return DEFAULT_REST_S
+
 
 @dataclass
 class Live:
@@ -87,7 +98,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         max_lag_s=live_settings.live_max_lag_s,
         priority=live_settings.live_priority,
     )
-    pacer = LivePacer(bus, pool, rest_s=settings.realtime_rest_s)
+    pacer = LivePacer(bus, pool, rest_s=rest_s(settings))
     live = Live(live_settings, bus, pacer, pool)
     unsubscribe = runner.subscribe(bus.on_event)
     undo_signals = _drain_on_signals(bus)

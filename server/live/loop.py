@@ -448,7 +448,11 @@ class LoopPool:
             self._cond.notify()
 
     def prewarm(self) -> None:
-        """Start one process now (in the background), so the first paced iteration need not wait."""
+        """Start one process now (in the background), so the first paced iteration need not wait;
+        nothing if one runs or is starting."""
+        with self._cond:
+            if self._all or self._starting or self._closed:
+                return
 
         def start() -> None:
             try:

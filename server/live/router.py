@@ -3,7 +3,8 @@
 * ``GET /sessions/{id}/live`` — the session's Server-Sent Events (:mod:`server.live.stream`).
   Authenticated like every route, with ``Authorization: Bearer``: the dashboard reads it with
   ``fetch`` streaming, so the token never goes into a URL (nor into an access log).
-* ``GET /live/config`` — where the 3D view is and how fast the stream runs.
+* ``GET /live/config`` — where the 3D view is and how fast the stream runs (the dashboard asks
+  at log-in, which also starts a control-loop process for its first realtime session).
 * ``GET /live/loop`` — how the control loop kept time (admin).
 * ``POST /patients/{id}/preview/force-law``, ``GET /patients/{id}/preview/demonstrations`` — the
   dashboard's previews (:mod:`server.live.preview`).
@@ -182,6 +183,8 @@ def live_config(request: Request, user: CurrentUser) -> LiveConfig:
     live = getattr(request.app.state, "live", None)
     settings = request.app.state.settings
     enabled = bool(live is not None and live.viser is not None)
+    if live is not None:  # a dashboard opened: have a control loop ready for its first session
+        live.pool.prewarm()
     return LiveConfig(
         viser=ViserInfo(enabled=enabled, port=settings.viser_port if enabled else None),
         stream_hz=live.settings.live_stream_hz if live is not None else 30.0,

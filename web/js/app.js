@@ -606,6 +606,21 @@ function reloadViser() {
   if (state.viserUrl) f.src = `${state.viserUrl}?reload=${Date.now()}`;
 }
 
+// With no session streaming, a server restart would leave a dead 3D view: the dashboard checks the
+// server every 5 s while the Session tab is open and reloads the view when it comes back.
+let serverWasDown = false;
+async function watchServer() {
+  if (!state.me || state.tab !== "session" || (state.live && !state.live.ended) || document.hidden) return;
+  try {
+    const r = await fetch("/api/v1/health", { cache: "no-store" });
+    if (r.ok && serverWasDown) { reloadViser(); $("live-conn").textContent = "Server is back."; }
+    serverWasDown = !r.ok;
+  } catch {
+    if (!serverWasDown) $("live-conn").textContent = "The server does not answer — waiting for it…";
+    serverWasDown = true;
+  }
+}
+
 // -- history -----------------------------------------------------------------------------------
 async function loadHistory() {
   showError("hist-error");
@@ -680,6 +695,7 @@ function wire() {
   $("viser-reload").addEventListener("click", reloadViser);
   window.addEventListener("resize", () => { clearTimeout(wire.t); wire.t = setTimeout(resizePlots, 150); });
   setInterval(renderProgress, 1000);
+  setInterval(watchServer, 5000);
   auth.onUnauthorized = () => leave("Your login has expired. Log in again.");
   syncKind();
 }
