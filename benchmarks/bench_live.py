@@ -307,6 +307,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         while api.get(f"/sessions/{sid}").json()["status"] not in ("stopped", "completed", "failed"):
             time.sleep(0.05)
         new = live.pacer.timing.stops()[n_before:]
+        if not new:  # the request reached the loop after its movement had ended
+            print(f"  (stop {i + 1}: no halt measured; the session was {bus.view(sid)['phase']})")
         stops.extend(new)
         if i < args.stops - 1:
             r = api.post(f"/sessions/{sid}/resume")

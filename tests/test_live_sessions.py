@@ -155,6 +155,28 @@ def test_a_stop_during_the_rest_ends_the_session_at_once(db_url: str, tmp_path: 
         assert done["status"] == "stopped" and done["completed_iterations"] == 1
 
 
+def test_a_dead_control_loop_interrupts_the_session_which_resumes(
+    api: Api, therapist: dict[str, str]
+) -> None:
+    import os
+    import signal
+
+    p, rx = setup_patient(api, therapist, move_s=1.0)
+    s = api.start_session(therapist, p["id"], rx["id"], pace="realtime", iterations=3)
+    bus = api.app.state.live.bus
+    until(lambda: (v := bus.view(s["id"])) and v["iteration"] == 2 and v["phase"] == "moving")
+    (pid,) = api.app.state.live.pool.pids()
+    os.kill(pid, signal.SIGKILL)  # the loop's process dies in the middle of a movement
+    done = api.wait(therapist, s["id"])
+    assert done["status"] == "interrupted" and done["completed_iterations"] == 1, done
+    assert "resume" in (done["error"] or "")
+    r = api.client.post(f"/api/v1/sessions/{s['id']}/resume", headers=therapist)
+    assert r.status_code == 202, r.text
+    done = api.wait(therapist, s["id"])
+    assert done["status"] == "completed" and [i["index"] for i in done["iterations"]] == [1, 2, 3]
+    assert api.app.state.live.pool.pids() != [pid]  # a new process paced the rest
+
+
 def test_fast_sessions_are_not_paced(api: Api, therapist: dict[str, str]) -> None:
     p, rx = setup_patient(api, therapist, move_s=2.0)
     t0 = time.monotonic()

@@ -45,6 +45,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -298,7 +299,12 @@ def _child_main(
 
 
 class LoopError(RuntimeError):
-    """The control-loop process failed or went away."""
+    """The control loop failed (its message says how)."""
+
+
+class LoopGone(LoopError, BrokenProcessPool):
+    """The control-loop process died (killed, out of memory). A ``BrokenProcessPool`` to the session
+    runner: like a crash, the session is ``interrupted`` with its stored iterations, and resumable."""
 
 
 class LoopProcess:
@@ -343,7 +349,7 @@ class LoopProcess:
         try:
             return self._conn.recv()
         except (EOFError, OSError) as exc:
-            raise LoopError(f"the control-loop process exited (code {self._proc.exitcode})") from exc
+            raise LoopGone(f"the control-loop process exited (code {self._proc.exitcode})") from exc
 
     def start(self, stepper: Any) -> int:
         """Send an iteration's :class:`~controller.hman.IterationStepper` to the loop; returns the
@@ -356,7 +362,7 @@ class LoopProcess:
         try:
             self._conn.send(("run", self._run_id, stepper))
         except (BrokenPipeError, OSError) as exc:
-            raise LoopError("the control-loop process is gone") from exc
+            raise LoopGone("the control-loop process is gone") from exc
         return self._run_id
 
     def request_stop(self) -> None:
@@ -369,10 +375,10 @@ class LoopProcess:
         try:
             ready = self._conn.poll(timeout)
         except (EOFError, OSError) as exc:
-            raise LoopError("the control-loop process is gone") from exc
+            raise LoopGone("the control-loop process is gone") from exc
         if not ready:
             if not self._proc.is_alive():
-                raise LoopError(f"the control-loop process exited (code {self._proc.exitcode})")
+                raise LoopGone(f"the control-loop process exited (code {self._proc.exitcode})")
             return None
         return self._recv()
 
