@@ -92,7 +92,9 @@ def test_a_realtime_session_runs_on_the_wall_clock_and_commits_each_iteration(
     s = api.start_session(therapist, p["id"], rx["id"], pace="realtime", iterations=3)
     # the first iteration is in the database while the session still runs
     first = api.wait(
-        therapist, s["id"], until=lambda x: x["completed_iterations"] >= 1 or x["status"] != "running"
+        therapist,
+        s["id"],
+        until=lambda x: x["completed_iterations"] >= 1 or x["status"] not in ("queued", "running"),
     )
     assert first["status"] == "running" and first["completed_iterations"] == 1
     assert len(first["iterations"]) == 1 and first["iterations"][0]["index"] == 1
