@@ -115,6 +115,13 @@ class Page:
             time.sleep(0.05)
         raise AssertionError(f"{selector}: {last!r} never showed {needles}")
 
+    def wait_until(self, pred: Any, what: str, timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not pred():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"never: {what}")
+            time.sleep(0.05)
+
     def trace_len(self, plot: str, trace: int) -> int:
         return int(
             self.page.evaluate(
@@ -192,21 +199,27 @@ def test_a_therapist_runs_a_session_from_the_dashboard(browser: Any, server: Ser
         p.get_by_label("Free movements to record").fill("3")
         p.get_by_role("button", name="Record from the virtual patient").click()
         page.wait_text("#demo-summary", "3 demonstrations")
-        assert (
-            page.page.evaluate("() => document.getElementById('demo-plot').data.length") == 4
-        )  # 3 + the DMP
+        assert page.page.evaluate("() => document.getElementById('demo-plot').data.length") == 4  # + the DMP
+        t = np.linspace(0.0, 1.2, 121)
+        x = 0.02 + 0.26 * (10 * (t / 1.2) ** 3 - 15 * (t / 1.2) ** 4 + 6 * (t / 1.2) ** 5)
+        csv = ARTIFACTS / "demonstration.csv"
+        csv.write_text("t,x\n" + "".join(f"{a:.3f},{b:.5f}\n" for a, b in zip(t, x, strict=True)))
+        p.get_by_label("CSV file").set_input_files(str(csv))
+        p.get_by_role("button", name="Upload CSV").click()
+        page.wait_text("#demo-summary", "4 demonstrations")
+        assert page.page.evaluate("() => document.getElementById('demo-plot').data.length") == 5
         page.shot("dashboard-04-demonstrations")
 
         p.get_by_role("tab", name="Session").click()
         c = canvas(page)
         before = png(c.screenshot())  # waits for the viser client's start-up (DESIGN.md §8)
         assert before.std() > 0.03, "the 3D view is blank"
-        p.get_by_label("Iterations").fill("10")
+        p.get_by_label("Iterations").fill("20")
         p.get_by_label("Real time").check()
         p.get_by_role("button", name="Start session").click()
-        page.wait_text("#live-progress-text", "iteration 1 of 10", "moving")
+        page.wait_text("#live-progress-text", "iteration 1 of 20", "moving")
         # software WebGL on a shared machine: a canvas screenshot can take seconds, so the session is
-        # long (10 x (2 s + 1 s rest)) and the two screenshots are simply taken one after the other
+        # long (20 x (2 s + 1 s rest), stopped long before its end) and the two screenshots are simply taken one after the other
         a = png(c.screenshot())
         time.sleep(0.5)
         b = png(c.screenshot())
@@ -214,9 +227,11 @@ def test_a_therapist_runs_a_session_from_the_dashboard(browser: Any, server: Ser
         page.shot("dashboard-05-session-running")
         assert a.std() > 0.03 and b.std() > 0.03, "the 3D view is blank"
         assert np.abs(a - b).mean() > 1e-4 and np.abs(a - before).mean() > 1e-4, "the 3D view did not change"
-        assert page.trace_len("force-plot", 2) > 5, "the live force plot has no measured force"
+        page.wait_until(
+            lambda: page.trace_len("force-plot", 2) > 5, "the live force plot gets the measured force"
+        )
         assert page.trace_len("force-plot", 0) > 50  # the planned f_d of the iteration
-        assert page.trace_len("iter-plot", 0) >= 1  # iteration 1's figures
+        page.wait_until(lambda: page.trace_len("iter-plot", 0) >= 1, "iteration 1's figures are plotted")
         readout = page.text("#force-readout")
         assert "f_h" in readout and "N" in readout
 
@@ -234,8 +249,8 @@ def test_a_therapist_runs_a_session_from_the_dashboard(browser: Any, server: Ser
             pid = next(x["id"] for x in sid if x["code"] == "P-100")
             sess = c_api.get(f"/patients/{pid}/sessions").json()["items"][0]
         k = sess["completed_iterations"]
-        assert sess["status"] == "stopped" and 1 <= k < 10 and len(sess["iterations"]) == k
-        assert f"{k} of 10" in text
+        assert sess["status"] == "stopped" and 1 <= k < 20 and len(sess["iterations"]) == k
+        assert f"{k} of 20" in text
         assert p.get_by_role("button", name="Stop").is_disabled()
         page.shot("dashboard-06-stopped")
         with api(server, ADMIN) as admin:
@@ -246,7 +261,7 @@ def test_a_therapist_runs_a_session_from_the_dashboard(browser: Any, server: Ser
         p.get_by_role("tab", name="History").click()
         row = p.locator("#hist-table tbody tr").first
         row.wait_for()
-        assert "stopped" in row.inner_text() and f"{k} of 10" in row.inner_text()
+        assert "stopped" in row.inner_text() and f"{k} of 20" in row.inner_text()
         page.wait_text("#traj-summary", "learned trajector")
         assert page.trace_len("traj-plot", 0) > 10
         with p.expect_download() as dl:
