@@ -189,6 +189,9 @@ def test_a_therapist_runs_a_session_from_the_dashboard(browser: Any, server: Ser
     p = page.page
     try:
         page.shot("dashboard-01-login")
+        # before logging in, nothing of the clinic shows: only the login form
+        assert not p.locator("#app-view").is_visible()
+        assert p.get_by_role("button", name="Log in").is_visible()
         page.login(THERAPIST)
         make_patient(page, "P-100", duration_s="2.0")
         page.shot("dashboard-02-patient-created")
