@@ -420,9 +420,11 @@ class IterationStepper:
         self._log_x[k], self._log_v[k] = x, v
         r, _, _, fd = self._ref(k)
         self._log_r[k], self._log_fd[k] = r, fd
+        # the handle force, once per tick: the supervisor and step() both use it
+        f = -(self.inp.stiffness @ (x - self.inp.x_h[k])) + self.inp.f_tremor[k]
+        self._f_true = f
         # safety supervisor
         if self._freeze is None and not self._stop_requested:
-            f = -(self.inp.stiffness @ (x - self.inp.x_h[k])) + self.inp.f_tremor[k]
             self._over = self._over + 1 if np.linalg.norm(f) > self.robot.max_force_n else 0
             reason = None
             if not in_workspace(x[None, :])[0]:
@@ -461,7 +463,7 @@ class IterationStepper:
         self._record(self.k)
         x = self._s[: self.n]
         i = self.inp
-        f_true = -(i.stiffness @ (x - i.x_h[self.k])) + i.f_tremor[self.k]
+        f_true = self._f_true
         return {
             "k": self.k,
             "t": float(i.t[self.k]),

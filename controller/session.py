@@ -122,7 +122,7 @@ class SessionRun:
             def desired_on(tt, xx, vv):
                 return task.desired_force(tt, xx, vv, plan.prescribed)
 
-            x_r, v_r, a_r, _f, _phi = tracked_reference(
+            x_r, v_r, a_r, _f, _ = tracked_reference(
                 sc.robot, np.asarray(plan.plan["phase"]), np.asarray(plan.plan["x"]), np.asarray(plan.plan["x_h"]),
                 np.asarray(plan.plan["stiffness"]), plan.plan["duration_s"], desired_on, t, real.x_h,
                 real.f_tremor, real.noise, sc.patient.stiffness, real.x_h[0],
@@ -142,7 +142,7 @@ class SessionRun:
             a_r[moved] = 0.0
             x_r = clamped
         if plan.plan.get("tracking"):
-            f_d = _f if not np.any(clamped != x_r) else task.desired_force(_phi * plan.plan["duration_s"], x_r, v_r, plan.prescribed)
+            f_d = _f  # the tracker's f_d: the law is read on the nominal path, not on the (clamped) reference
         else:
             f_d = task.desired_force(t, x_r, v_r, plan.prescribed)
         inputs = IterationInputs(t, x_r, v_r, a_r, f_d, real.x_h, real.f_tremor, real.noise, sc.patient.stiffness)
