@@ -34,11 +34,11 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
 from controller.errors import InputError, ShapeError
 from controller.lti import discretize, propagate, propagate_zero_state
+from controller.smoothing import savgol
 from controller.validation import as_positions, as_time, number
 
 __all__ = ["DMPModel", "fit", "rollout", "rollout_states", "rollout_matrix", "basis", "forcing_basis"]
@@ -156,9 +156,9 @@ def _smooth_derivatives(t: NDArray[np.float64], x: NDArray[np.float64]):
     if window > n:
         window = n if n % 2 == 1 else n - 1
     order = min(3, window - 1)
-    xs = scipy.signal.savgol_filter(x, window, order, axis=0, mode="interp")
-    v = scipy.signal.savgol_filter(x, window, order, deriv=1, delta=dt, axis=0, mode="interp")
-    a = scipy.signal.savgol_filter(x, window, order, deriv=2, delta=dt, axis=0, mode="interp")
+    xs = savgol(x, window, order)
+    v = savgol(x, window, order, 1, dt)
+    a = savgol(x, window, order, 2, dt)
     return xs, v, a
 
 

@@ -141,7 +141,8 @@ class IterationInputs:
             a = getattr(self, name)
             if a.shape != (n, d):
                 raise ShapeError(name, f"must have shape ({n}, {d}), got {a.shape}")
-            if not np.all(np.isfinite(a)):
+            # one pass: a sum of finite samples is finite (unless it overflows, then look closer)
+            if not np.isfinite(np.add.reduce(a, axis=None)) and not np.all(np.isfinite(a)):
                 raise InputError(name, "must be finite")
         if self.stiffness.shape != (d, d):
             raise ShapeError("stiffness", f"must be {d}x{d}, got {self.stiffness.shape}")

@@ -56,6 +56,8 @@ class Task:
     #: distance travelled and, in 2-D, f_d its direction.
     nominal_position: NDArray[np.float64] | None = None
     nominal_velocity: NDArray[np.float64] | None = None
+    #: f_d on the grids last asked for (the law on the nominal path is a function of time alone)
+    _law_memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def grid(self, duration: float | None = None) -> NDArray[np.float64]:
         T = self.iteration_s if duration is None else duration
@@ -73,12 +75,24 @@ class Task:
         """
         if not prescribed:
             return np.zeros_like(x_r)
-        if self.nominal_velocity is not None and self.nominal_position is not None:
-            grid = np.linspace(0.0, 1.0, self.nominal_velocity.shape[0])
-            ph = np.clip(np.asarray(t) / self.iteration_s, 0.0, 1.0)
-            x_r = np.stack([np.interp(ph, grid, self.nominal_position[:, d]) for d in range(self.dims)], axis=1)
-            v_r = np.stack([np.interp(ph, grid, self.nominal_velocity[:, d]) for d in range(self.dims)], axis=1)
-        return self.prescription.evaluate(t, x_r, v_r, self.start, self.goal)
+        if self.nominal_velocity is None or self.nominal_position is None:
+            return self.prescription.evaluate(t, x_r, v_r, self.start, self.goal)
+        # read on the nominal path, f_d depends on t alone: the same grid gives the same (read-only) law
+        t = np.asarray(t, dtype=float)
+        key = (t.shape, hash(t.tobytes()))
+        hit = self._law_memo.get(key)
+        if hit is not None:
+            return hit
+        grid = np.linspace(0.0, 1.0, self.nominal_velocity.shape[0])
+        ph = np.clip(t / self.iteration_s, 0.0, 1.0)
+        x_n = np.stack([np.interp(ph, grid, self.nominal_position[:, d]) for d in range(self.dims)], axis=1)
+        v_n = np.stack([np.interp(ph, grid, self.nominal_velocity[:, d]) for d in range(self.dims)], axis=1)
+        f = self.prescription.evaluate(t, x_n, v_n, self.start, self.goal)
+        f.flags.writeable = False
+        if len(self._law_memo) >= 8:
+            self._law_memo.pop(next(iter(self._law_memo)))
+        self._law_memo[key] = f
+        return f
 
 
 @dataclass(frozen=True)
@@ -279,14 +293,22 @@ class PaperILC:
         if tr.shape[0] < 3:
             return None
         x, H = tr[:, 0], tr[:, 1]
-        best_r, best_m = np.inf, None
-        for m in np.linspace(x.min(), x.max(), 400):
-            A = np.stack([np.abs(x - m), np.ones_like(x)], axis=1)
-            coef = np.linalg.lstsq(A, H, rcond=None)[0]
-            r = float(np.sum((A @ coef - H) ** 2))
-            if coef[0] > 0 and r < best_r:
-                best_r, best_m = r, float(m)
-        return best_m
+        # every candidate vertex at once: per m, the 2x2 normal equations of H ~= a u + b, u = |x - m|
+        m = np.linspace(x.min(), x.max(), 400)
+        u = np.abs(x[None, :] - m[:, None])  # (400, n)
+        n = x.shape[0]
+        su, suu = u.sum(axis=1), (u * u).sum(axis=1)
+        sh, suh = H.sum(), u @ H
+        det = n * suu - su * su
+        ok = det > 1e-12 * np.maximum(n * suu, 1e-300)  # a rank-deficient fit (all |x - m| equal) is no vertex
+        safe = np.where(ok, det, 1.0)
+        a = (n * suh - su * sh) / safe
+        b = (suu * sh - su * suh) / safe
+        resid = ((a[:, None] * u + b[:, None] - H[None, :]) ** 2).sum(axis=1)
+        valid = ok & (a > 0)
+        if not valid.any():
+            return None
+        return float(m[int(np.argmin(np.where(valid, resid, np.inf)))])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -388,22 +410,22 @@ class P2PILC:
         else:
             raise InputError("learner.options.initial", "must be 'demonstrations' or 'minimum_jerk'")
         return {"method": self.method, "gamma": float(_opt(options, "gamma", 0.004, lo=0, hi=1)),
-                "t": t.tolist(), "x": x.tolist(), "j": 0}
+                "t": t, "x": x, "j": 0}
 
     def plan(self, task: Task, state: dict[str, Any]) -> Plan:
         return Plan({"kind": "table", "t": state["t"], "x": state["x"]}, True, "learning", {"gamma": state["gamma"]})
 
     def update(self, task: Task, state: dict[str, Any], meas: Measurement) -> dict[str, Any]:
-        t_prev = np.asarray(state["t"])
-        x_prev = np.asarray(state["x"])
+        # the table stays an array in memory (the saved state is JSON: SessionRun.learner_state)
+        x_prev = np.asarray(state["x"], dtype=float)
         t = task.grid()
         n = t.shape[0]
-        x_old = x_prev[np.minimum(np.arange(n), x_prev.shape[0] - 1)]
+        hold = np.minimum(np.arange(n), x_prev.shape[0] - 1)  # held past the end of a shorter iteration
+        x_old = x_prev[hold]
         f_e = meas.f_h - meas.f_d
         f_e = f_e[np.minimum(np.arange(n), f_e.shape[0] - 1)]
         x_new = x_old + state["gamma"] * f_e  # x_r,j = x_r,j-1 + gamma f_e  (45)
-        _ = t_prev
-        return {**state, "t": t.tolist(), "x": x_new.tolist(), "j": state["j"] + 1}
+        return {**state, "t": t, "x": x_new, "j": state["j"] + 1}
 
 
 class FixedImpedance:

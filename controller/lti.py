@@ -56,36 +56,42 @@ def discretize(a: NDArray[np.float64], b: NDArray[np.float64], h: float) -> Disc
 
 
 @functools.lru_cache(maxsize=128)
-def _tf_key(phi_key: tuple, n: int):
+def _tf_key(phi_key: tuple, n: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(zI - Phi)^-1 = adj(zI - Phi) / det(zI - Phi)``: the monic denominator, and the numerators
+    as FIR taps ``taps[m, j, i]`` (coefficient of ``z^-m`` from input ``j`` to state ``i``, after the
+    one-step delay of a strictly proper transfer)."""
     phi = np.array(phi_key).reshape(n, n)
-    den = np.poly(phi)  # det(zI - Phi)
-    nums = []
+    den = np.poly(phi)  # det(zI - Phi), monic
+    taps = np.zeros((n, n, n))
     for j in range(n):
         b = np.zeros((n, 1))
         b[j, 0] = 1.0
-        num, _ = scipy.signal.ss2tf(phi, b, np.eye(n), np.zeros((n, 1)))
-        nums.append(num)  # (n_states, n+1): (zI - Phi)^-1 e_j, row per state
-    return den, nums
+        num, _ = scipy.signal.ss2tf(phi, b, np.eye(n), np.zeros((n, 1)))  # (n_states, n+1)
+        taps[:, j, :] = num[:, 1:].T
+    return den, taps
 
 
 def _filter(phi: NDArray[np.float64], drive: NDArray[np.float64]) -> NDArray[np.float64]:
     """Zero-state ``s_{k+1} = Phi s_k + drive_k`` from ``s_0 = 0``; returns s_1..s_N, shape like drive.
 
-    Each state is a sum of IIR filters ``(zI - Phi)^-1`` on the drive columns (``lfilter``), which is
-    exact also for repeated poles (a critically damped DMP), where an eigenbasis does not exist.
+    Each state is a sum of IIR filters ``(zI - Phi)^-1`` on the drive columns, which is exact also
+    for repeated poles (a critically damped DMP), where an eigenbasis does not exist. All states
+    share the denominator, so the numerators are applied first as short FIR sums over the input
+    columns (``n`` taps) and the common all-pole part runs once, on every state at a time.
     """
     n = phi.shape[0]
-    den, nums = _tf_key(tuple(phi.ravel()), n)
-    out = np.zeros(drive.shape[:1] + (n,) + drive.shape[2:])
-    for j in range(n):
-        col = drive[:, j]
-        for i in range(n):
-            num = nums[j][i]
-            if np.any(num):
-                # (zI - Phi)^-1 is strictly proper: s_{k+1} depends on drive_k (one-step delay), so
-                # filtering drive_0..drive_{N-1} with z (num without its leading zero) gives s_1..s_N
-                out[:, i] += scipy.signal.lfilter(num[1:], den, col, axis=0)
-    return out
+    den, taps = _tf_key(tuple(phi.ravel()), n)
+    # (zI - Phi)^-1 is strictly proper: s_{k+1} depends on drive_k (one-step delay), so filtering
+    # drive_0..drive_{N-1} with z times the numerator gives s_1..s_N
+    if drive.ndim == 2:  # (N, n): one input per state
+        fir = drive @ taps[0]
+        for m in range(1, min(n, drive.shape[0])):
+            fir[m:] += drive[:-m] @ taps[m]
+    else:  # (N, n, k): k independent input columns
+        fir = np.einsum("kj...,ji->ki...", drive, taps[0])
+        for m in range(1, min(n, drive.shape[0])):
+            fir[m:] += np.einsum("kj...,ji->ki...", drive[:-m], taps[m])
+    return scipy.signal.lfilter([1.0], den, fir, axis=0)
 
 
 def propagate(d: Discrete, s0: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -117,9 +117,27 @@ class PatientModel:
         ts = self.samples_t - self.samples_t[0]
         return scipy.interpolate.PchipInterpolator(ts, self.samples_x, axis=0, extrapolate=False)
 
+    @functools.cached_property
+    def _path_memo(self) -> dict:
+        return {}
+
+    def _intended_memo(self, t: NDArray[np.float64], speed_factor: float) -> NDArray[np.float64]:
+        """:meth:`intended`, read-only and remembered for the last few grids (a steady patient
+        moves on the same grid every iteration)."""
+        key = (t.shape, hash(t.tobytes()), float(speed_factor))
+        memo = self._path_memo
+        hit = memo.get(key)
+        if hit is None:
+            hit = self.intended(t, speed_factor)
+            hit.flags.writeable = False
+            if len(memo) >= 4:
+                memo.pop(next(iter(memo)))
+            memo[key] = hit
+        return hit
+
     def realize(self, t: NDArray[np.float64], speed_factor: float, rng: np.random.Generator) -> Realization:
         n = t.shape[0]
-        x_h = self.intended(t, speed_factor)
+        x_h = self._intended_memo(np.asarray(t, dtype=float), speed_factor)
         phase = rng.uniform(0.0, 2 * math.pi, size=self.dims)
         freq = self.tremor_frequency_hz * rng.uniform(0.9, 1.1)
         trem = self.tremor_amplitude_n * np.sin(2 * math.pi * freq * t[:, None] + phase[None, :])

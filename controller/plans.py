@@ -24,8 +24,9 @@ from numpy.typing import NDArray
 
 from controller import dmp as dmp_mod
 from controller.minjerk import minimum_jerk_derivatives
+from controller.smoothing import savgol
 
-__all__ = ["evaluate", "samples_plan"]
+__all__ = ["evaluate", "samples_plan", "plan_key"]
 
 
 def _derivatives(t: NDArray[np.float64], x: NDArray[np.float64]):
@@ -39,9 +40,23 @@ def _smooth_derivatives(t: NDArray[np.float64], x: NDArray[np.float64]):
     window = max(5, int(round(0.025 / dt)) | 1)
     if window >= t.shape[0]:
         return _derivatives(t, x)
-    v = scipy.signal.savgol_filter(x, window, 3, deriv=1, delta=dt, axis=0, mode="interp")
-    a = scipy.signal.savgol_filter(x, window, 3, deriv=2, delta=dt, axis=0, mode="interp")
+    v = savgol(x, window, 3, 1, dt)
+    a = savgol(x, window, 3, 2, dt)
     return v, a
+
+
+def plan_key(plan: Any) -> Any:
+    """A hashable value equal for equal plans (arrays by their bytes): what a memo of sampled
+    plans is keyed on, without serialising a 10 000-sample table to text every iteration."""
+    if isinstance(plan, dict):
+        return tuple((k, plan_key(plan[k])) for k in sorted(plan))
+    if isinstance(plan, np.ndarray):
+        return ("array", plan.dtype.str, plan.shape, hash(np.ascontiguousarray(plan).tobytes()))
+    if isinstance(plan, (list, tuple)):
+        return tuple(plan_key(v) for v in plan)
+    if isinstance(plan, np.generic):
+        return plan.item()
+    return plan
 
 
 def samples_plan(phase: NDArray[np.float64], x: NDArray[np.float64], duration_s: float) -> dict[str, Any]:

@@ -17,7 +17,6 @@ Two ways to run an iteration:
 from __future__ import annotations
 
 import copy
-import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -128,23 +127,17 @@ class SessionRun:
                 real.f_tremor, real.noise, sc.patient.stiffness, real.x_h[0],
             )
         else:
-            key = (json.dumps(plan.plan, sort_keys=True), t.shape[0], float(t[-1]))
+            key = (plans.plan_key(plan.plan), plan.prescribed, t.shape[0], float(t[-1]))
             if self._plan_memo is not None and self._plan_memo[0] == key:
-                x_r, v_r, a_r = self._plan_memo[1]  # an unchanged plan on the same grid
+                x_r, v_r, a_r, f_d = self._plan_memo[1]  # an unchanged plan on the same grid
             else:
                 x_r, v_r, a_r = plans.evaluate(plan.plan, t, desired_force=desired)
-                self._plan_memo = (key, (x_r, v_r, a_r))
-        clamped = clamp_to_workspace(x_r)
-        if not np.array_equal(clamped, x_r):  # a clamped sample holds still
-            moved = np.any(clamped != x_r, axis=1)
-            v_r, a_r = v_r.copy(), a_r.copy()
-            v_r[moved] = 0.0
-            a_r[moved] = 0.0
-            x_r = clamped
+                x_r, v_r, a_r = _clamped(x_r, v_r, a_r)
+                f_d = task.desired_force(t, x_r, v_r, plan.prescribed)
+                self._plan_memo = (key, (x_r, v_r, a_r, f_d))
         if plan.plan.get("tracking"):
+            x_r, v_r, a_r = _clamped(x_r, v_r, a_r)
             f_d = _f  # the tracker's f_d: the law is read on the nominal path, not on the (clamped) reference
-        else:
-            f_d = task.desired_force(t, x_r, v_r, plan.prescribed)
         inputs = IterationInputs(t, x_r, v_r, a_r, f_d, real.x_h, real.f_tremor, real.noise, sc.patient.stiffness)
         return PreparedIteration(index, plan, inputs, real.x_h[0].copy(), r)
 
@@ -209,7 +202,7 @@ class SessionRun:
 
     def learner_state(self) -> dict[str, Any]:
         """The learner's state as JSON (pass back as ``learner_state=`` to resume)."""
-        state = copy.deepcopy(self._state)
+        state = _jsonable(self._state)  # a learner may keep arrays in memory; the saved state is JSON
         state["_completed"] = self.completed
         return state
 
@@ -245,13 +238,25 @@ class SessionRun:
 
         x = plans.evaluate(plan.plan, t, desired_force=desired)[0]
         step = max(1, t.shape[0] // 500)
-        compact = {k: v for k, v in self._state.items() if k not in ("history",)}
+        compact = _jsonable({k: v for k, v in self._state.items() if k not in ("history",)})
         return {
             "method": self.scenario.method,
             "parameters": {**_jsonable(plan.parameters), "estimates": _jsonable(self.estimates()), "state": compact},
             "t_s": t[::step].tolist(),
             "x_m": x[::step].tolist(),
         }
+
+
+def _clamped(x_r: np.ndarray, v_r: np.ndarray, a_r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The reference clipped to the plate; a clamped sample holds still."""
+    clamped = clamp_to_workspace(x_r)
+    if np.array_equal(clamped, x_r):
+        return x_r, v_r, a_r
+    moved = np.any(clamped != x_r, axis=1)
+    v_r, a_r = v_r.copy(), a_r.copy()
+    v_r[moved] = 0.0
+    a_r[moved] = 0.0
+    return clamped, v_r, a_r
 
 
 def _nominal_path(sc: Scenario) -> dict[str, np.ndarray]:

@@ -103,6 +103,25 @@ def test_foh_recursion_is_exact_for_piecewise_linear_inputs() -> None:
     np.testing.assert_allclose(z[:, :, 0] + free, s, rtol=0, atol=1e-14)
 
 
+def test_propagation_of_a_coupled_2d_loop_equals_the_recursion() -> None:
+    """A full 2x2 arm stiffness couples the axes (4 states, one shared denominator): the filtered
+    propagation equals s_{k+1} = Phi s_k + G1 u_k + G2 (u_{k+1} - u_k) written out step by step."""
+    from controller.hman import _discrete
+
+    stiffness = np.array([[180.0, -60.0], [-60.0, 90.0]])
+    d = _discrete(3000.0, 2000.0, stiffness, 5.0, 1e-3)
+    rng = np.random.default_rng(3)
+    u = rng.normal(size=(3001, 2)).cumsum(axis=0)
+    s0 = np.array([0.1, 0.2, -0.3, 0.05])
+    got = propagate(d, s0, u)
+    s, want = s0.copy(), [s0]
+    for k in range(u.shape[0] - 1):
+        s = d.phi @ s + d.g1 @ u[k] + d.g2 @ (u[k + 1] - u[k])
+        want.append(s)
+    want = np.array(want)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * np.abs(want).max())
+
+
 def test_foh_is_exact_for_a_repeated_pole() -> None:
     """A critically damped system (no eigenbasis) is propagated exactly too: vs the plain recursion."""
     a = np.array([[0.0, 1.0], [-100.0, -20.0]])  # (s + 10)^2

@@ -302,3 +302,35 @@ def test_learner_state_round_trips_through_json_and_the_session_resumes_bit_iden
     # the resumed session did learn something in that iteration (the comparison is not vacuous)
     if case != "fixed-impedance":
         assert json.dumps(resumed.learner_state()) != text
+
+
+def test_paper_ilc_vertex_estimate_equals_a_least_squares_fit_per_candidate() -> None:
+    """Oracle: for each of the 400 candidate vertices, ``numpy.linalg.lstsq`` of H ~= a |v - m| + b;
+    the estimate is the candidate with the least residual among those with a > 0."""
+    from controller.learners import PaperILC
+
+    def brute(trials):
+        tr = np.asarray(trials, dtype=float)[2:]
+        x, H = tr[:, 0], tr[:, 1]
+        best_r, best_m = np.inf, None
+        for m in np.linspace(x.min(), x.max(), 400):
+            A = np.stack([np.abs(x - m), np.ones_like(x)], axis=1)
+            coef = np.linalg.lstsq(A, H, rcond=None)[0]
+            r = float(np.sum((A @ coef - H) ** 2))
+            if coef[0] > 0 and r < best_r:
+                best_r, best_m = r, float(m)
+        return best_m
+
+    rng = np.random.default_rng(7)
+    for _ in range(100):
+        n = int(rng.integers(3, 15))
+        x = rng.uniform(0.5, 1.5, n)
+        H = 3.0 * np.abs(x - 1.0) + 1.0 + rng.normal(0.0, rng.choice([0.01, 0.5, 3.0]), n)
+        if rng.random() < 0.1:
+            H = -H  # an inverted V: no vertex with a > 0 may exist
+        trials = [[0.0, 0.0], [0.0, 0.0], *np.stack([x, H], axis=1).tolist()]
+        want, got = brute(trials), PaperILC.vertex_estimate(trials)
+        assert (want is None) == (got is None)
+        if want is not None:
+            assert got == pytest.approx(want, abs=1e-9)
+    assert PaperILC.vertex_estimate([[1.0, 2.0]] * 4) is None  # fewer than three trials after the probes

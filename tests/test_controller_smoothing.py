@@ -1,0 +1,43 @@
+"""controller.smoothing.savgol against its oracle, ``scipy.signal.savgol_filter(mode="interp")``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from controller.smoothing import savgol
+
+
+@pytest.mark.parametrize(
+    ("n", "window", "order", "deriv", "delta", "shape"),
+    [
+        (1001, 25, 3, 1, 1e-3, (2,)),  # a reference table's velocity (plans)
+        (10001, 25, 3, 2, 1e-3, (1,)),  # its acceleration
+        (31, 31, 3, 0, 0.01, (2,)),  # one window covers the whole demonstration
+        (100, 7, 2, 1, 0.1, ()),  # 1-D input
+        (50, 5, 4, 2, 1.0, (3,)),  # the highest order a 5-sample window allows
+    ],
+)
+def test_savgol_equals_scipy_interp_mode(n, window, order, deriv, delta, shape) -> None:
+    x = np.random.default_rng(n + window).normal(size=(n, *shape)).cumsum(axis=0)
+    expected = scipy.signal.savgol_filter(x, window, order, deriv=deriv, delta=delta, axis=0, mode="interp")
+    got = savgol(x, window, order, deriv, delta)
+    assert got.shape == expected.shape
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-11 * np.abs(expected).max())
+
+
+def test_savgol_differentiates_a_cubic_exactly() -> None:
+    """A cubic is its own order-3 fit: derivatives are exact, edges included."""
+    t = np.linspace(0.0, 2.0, 201)
+    x = (1.0 - 2.0 * t + 0.5 * t**3)[:, None]
+    dt = t[1] - t[0]
+    np.testing.assert_allclose(savgol(x, 11, 3, 1, dt)[:, 0], -2.0 + 1.5 * t**2, atol=1e-9)
+    np.testing.assert_allclose(savgol(x, 11, 3, 2, dt)[:, 0], 3.0 * t, atol=1e-7)
+
+
+def test_savgol_rejects_an_even_or_too_long_window() -> None:
+    with pytest.raises(ValueError, match="odd window"):
+        savgol(np.zeros((20, 1)), 6, 3)
+    with pytest.raises(ValueError, match="odd window"):
+        savgol(np.zeros((5, 1)), 7, 3)
