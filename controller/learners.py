@@ -24,7 +24,6 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
-import scipy.optimize
 from numpy.typing import NDArray
 
 from controller import dmp as dmp_mod
@@ -483,6 +482,13 @@ def _gauss_basis(phase: NDArray[np.float64], n: int) -> NDArray[np.float64]:
     return g * (1.0 - np.exp(-((ph / (0.5 * width)) ** 2)))  # the hand starts where it starts
 
 
+#: per dimension count, E[a] (dims, nk): f_a = -(d @ E[a]) @ k for the unknowns k of a symmetric K
+_K_MAPS = {
+    1: np.array([[[1.0]]]),
+    2: np.array([[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]]),
+}
+
+
 def _sym_from(v: NDArray[np.float64], dims: int) -> NDArray[np.float64]:
     if dims == 1:
         return np.array([[v[0]]])
@@ -554,80 +560,167 @@ class Best:
         t = phase * task.iteration_s
         if state["prior"] is None:
             return minimum_jerk(t, task.start, task.goal, state["eta"] if eta is None else eta)
-        grid, table = _prior_table(json.dumps(state["prior"]), task.iteration_s)
+        grid, table = self._prior_samples(state["prior"], task.iteration_s)
         return np.stack([np.interp(phase, grid, table[:, d]) for d in range(table.shape[1])], axis=1)
 
-    @staticmethod
-    def _arrays(state) -> list[tuple[NDArray[np.float64], ...]]:
-        return [tuple(np.asarray(it[k], dtype=float) for k in ("phase", "x", "f", "w")) for it in state["data"]]
+    def _prior_samples(self, prior: dict[str, Any], iteration_s: float):
+        # the prior object stays the same through a session: remember it by identity (keeping a
+        # reference, so the id cannot be reused), and by value across sessions (_prior_table)
+        memo = self.__dict__.setdefault("_prior_memo", {})
+        hit = memo.get((id(prior), iteration_s))
+        if hit is not None and hit[0] is prior:
+            return hit[1]
+        value = _prior_table(json.dumps(prior, sort_keys=True), iteration_s)
+        if len(memo) >= 16:
+            memo.pop(next(iter(memo)))
+        memo[(id(prior), iteration_s)] = (prior, value)
+        return value
 
-    def _solve(self, task: Task, state, eta: float | None = None, data=None):
-        """Weighted LS for (K, zeta) over every stored iteration; returns (K, zeta, residual)."""
+    def _priors(self, task: Task, state, phase: NDArray[np.float64], etas: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The prior on ``phase`` for each candidate duration, shape (n_eta, n, dims)."""
+        if state["prior"] is not None:
+            return self._prior(task, state, phase)[None]
+        # minimum jerk (ilc Eq. (39)) for every eta at once
+        tau = np.clip(np.multiply.outer(task.iteration_s / etas, phase), 0.0, 1.0)
+        shape = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))  # 10 tau^3 - 15 tau^4 + 6 tau^5
+        x0, xf = np.asarray(task.start, dtype=float), np.asarray(task.goal, dtype=float)
+        return x0 + shape[:, :, None] * (xf - x0)
+
+    @staticmethod
+    def _stacked(state, n_basis: int) -> dict[str, Any]:
+        """Every stored iteration's bins as one set, with the parts of the normal equations that do
+        not depend on ``eta``: phase (n,), x, f (n, dims), w (n,), the basis B (n, nb), B^T W B,
+        B^T W f (nb, dims) and f^T W f."""
+        data = state["data"]
+        phase, x, f, w = (np.concatenate([np.asarray(it[k], dtype=float) for it in data]) for k in ("phase", "x", "f", "w"))
+        B = _gauss_basis(phase, n_basis)
+        WB = B * w[:, None]
+        return {"phase": phase, "x": x, "f": f, "w": w, "WB": WB, "BWB": WB.T @ B, "BWf": WB.T @ f,
+                "fWf": float(np.sum(w[:, None] * f * f))}
+
+    def _solve_batch(self, task: Task, state, etas: NDArray[np.float64] | None, st: dict[str, Any]):
+        """Weighted LS for (K, zeta) over every stored iteration, for each candidate ``eta`` at once.
+
+        Returns K (n_eta, dims, dims), zeta (n_eta, dims * n_basis) and the residual (n_eta,).
+        Rows: ``f_a = -sum_b K_ab d_b + B zeta_a`` per axis ``a``, ``d = x - p(eta)``, weighted by
+        the bins' sample counts, with a weak prior ``K ~= K0``. ``K`` is symmetric — 1 or 3
+        unknowns ``k``, ``K d = sum_a`` … written ``G_a = -d E_a`` — so the normal equations are
+        assembled from ``S = d^T W d``, ``T = d^T W f`` and ``C = d^T W B`` alone:
+
+            M_kk = sum_a E_a^T S E_a,  M_k,zeta_a = -E_a^T C,  M_zeta_a,zeta_a = B^T W B,
+            b_k = -sum_a E_a^T T[:, a],  b_zeta_a = B^T W f_a,
+            residual = f^T W f - 2 theta.b + theta.M theta (+ the prior's term).
+        """
         dims, nb = task.dims, state["n_basis"]
         nk = 1 if dims == 1 else 3
-        rows, rhs, weights = [], [], []
-        for phase, x, f, w in data if data is not None else self._arrays(state):
-            d = x - self._prior(task, state, phase, eta)
-            B = _gauss_basis(phase, nb)
-            n = phase.shape[0]
+        E = _K_MAPS[dims]  # (dims, dims, nk): row a maps d to the unknowns of f_a
+        e = np.array([state["eta"]]) if etas is None else np.asarray(etas, dtype=float)
+        d = st["x"][None] - self._priors(task, state, st["phase"], e)  # (g, n, dims)
+        if dims == 1 and nb == 0:  # the minimum-jerk prior in 1-D: one unknown, in closed form
+            dw = d[..., 0] * st["w"]
+            S1, T1 = np.sum(dw * d[..., 0], axis=1), dw @ st["f"][:, 0]
+            lam1 = state["prior_weight"] * float(st["w"].sum())
+            k = (lam1 * state["K0"] - T1) / (S1 + lam1 + 1e-9)
+            resid1 = st["fWf"] + 2 * k * T1 + k * k * S1 + lam1 * (k - state["K0"]) ** 2
+            return k[:, None, None], np.zeros((e.shape[0], 0)), resid1
+        g = d.shape[0]
+        dW = d * st["w"][None, :, None]
+        S = np.swapaxes(dW, 1, 2) @ d  # (g, dims, dims)
+        T = np.swapaxes(dW, 1, 2) @ st["f"]  # (g, dims, dims): T[:, b, a] = sum w d_b f_a
+        p = nk + dims * nb
+        M = np.zeros((g, p, p))
+        b = np.zeros((g, p))
+        for a in range(dims):
+            M[:, :nk, :nk] += E[a].T @ S @ E[a]
+            b[:, :nk] -= T[:, :, a] @ E[a]
+        if nb:
+            C = np.swapaxes(d, 1, 2) @ st["WB"]  # (g, dims, nb)
             for a in range(dims):
-                row = np.zeros((n, nk + dims * nb))
-                if dims == 1:
-                    row[:, 0] = -d[:, 0]
-                else:  # f_a = -sum_b K_ab d_b with K = [[k0, k1], [k1, k2]]
-                    if a == 0:
-                        row[:, 0], row[:, 1] = -d[:, 0], -d[:, 1]
-                    else:
-                        row[:, 1], row[:, 2] = -d[:, 0], -d[:, 1]
-                row[:, nk + a * nb : nk + (a + 1) * nb] = B
-                rows.append(row)
-                rhs.append(f[:, a])
-                weights.append(w)
-        A = np.concatenate(rows)
-        y = np.concatenate(rhs)
-        w = np.concatenate(weights)
-        # weak prior on K around K0 (matters only while the data cannot identify K)
+                blk = slice(nk + a * nb, nk + (a + 1) * nb)
+                cross = -np.swapaxes(C, 1, 2) @ E[a]  # (g, nb, nk)
+                M[:, blk, :nk] = cross
+                M[:, :nk, blk] = np.swapaxes(cross, 1, 2)
+                M[:, blk, blk] = st["BWB"]
+                b[:, blk] = st["BWf"][:, a]
         k0 = np.array([state["K0"]] if dims == 1 else [state["K0"], 0.0, state["K0"]])
-        lam = state["prior_weight"] * w.sum()
-        reg = np.zeros(A.shape[1])
+        lam = state["prior_weight"] * dims * float(st["w"].sum())
+        reg = np.zeros(p)
         reg[:nk] = lam
-        AtA = (A * w[:, None]).T @ A + np.diag(reg) + 1e-9 * np.eye(A.shape[1])
-        Aty = (A * w[:, None]).T @ y
-        Aty[:nk] += lam * k0
-        theta = np.linalg.solve(AtA, Aty)
-        resid = float(np.sum(w * (A @ theta - y) ** 2) + np.sum(reg[:nk] * (theta[:nk] - k0) ** 2))
-        return _sym_from(theta[:nk], dims), theta[nk:], resid
+        rhs = b.copy()
+        rhs[:, :nk] += lam * k0
+        theta = np.linalg.solve(M + np.diag(reg) + 1e-9 * np.eye(p), rhs[..., None])[..., 0]  # (g, p)
+        Mt = (M @ theta[..., None])[..., 0]
+        resid = st["fWf"] - 2 * np.sum(theta * b, axis=1) + np.sum(theta * Mt, axis=1)
+        resid = resid + np.sum(reg[:nk] * (theta[:, :nk] - k0) ** 2, axis=1)
+        kv = theta[:, :nk]
+        K = kv[:, :, None] if dims == 1 else np.stack([kv[:, [0, 1]], kv[:, [1, 2]]], axis=1)
+        return K, theta[:, nk:], resid
+
+    def _solve(self, task: Task, state, eta: float | None = None, data=None):
+        """:meth:`_solve_batch` for one ``eta``: (K, zeta, residual)."""
+        K, zeta, resid = self._solve_batch(task, state, None if eta is None else np.array([eta]),
+                                           data if data is not None else self._stacked(state, state["n_basis"]))
+        return K[0], zeta[0], float(resid[0])
+
+    def _refine(self, evaluate, lo: float, hi: float, m: float, xatol: float = 1e-6) -> None:
+        """Refine the profile residual's minimum in [lo, hi] from ``m``: parabolic steps through
+        ``m - h, m, m + h``, the stencil shrinking to twice the last step (superlinear near a
+        smooth minimum), with the vertex kept inside the stencil and the bracket (safeguards).
+        ``evaluate(etas) -> costs`` records every point it is asked for."""
+        h = (hi - lo) / 4
+        for _ in range(30):
+            pts = np.clip(np.array([m - h, m, m + h]), lo, hi)
+            c = evaluate(pts)
+            curv = c[2] - 2 * c[1] + c[0]
+            if curv > 0 and pts[0] < pts[1] < pts[2]:
+                v = float(np.clip(m + h * (c[0] - c[2]) / (2 * curv), pts[0], pts[2]))
+            else:  # no parabola here: walk to the best of the three
+                v = float(pts[int(np.argmin(c))])
+            step = abs(v - m)
+            m = v
+            if step < xatol and h <= 4 * xatol:
+                break
+            h = min(h, max(2 * step, xatol))
+        evaluate(np.array([m]))
 
     def _fit(self, task: Task, state) -> dict[str, Any]:
         state = dict(state)
-        data = self._arrays(state)
+        stacked = self._stacked(state, state["n_basis"])
+        tried: dict[float, tuple[float, NDArray[np.float64], NDArray[np.float64]]] = {}
+
+        def evaluate(etas: NDArray[np.float64]) -> NDArray[np.float64]:
+            K, zeta, cost = self._solve_batch(task, state, etas, stacked)
+            for i, e in enumerate(etas):
+                tried[float(e)] = (float(cost[i]), K[i], zeta[i])
+            return cost
+
         if state["prior"] is None and state["data"]:
             # eta: a bounded 1-D search around the current estimate (profile least squares)
-            # the profile residual is not unimodal far from the optimum: a grid first, then Brent;
-            # once eta is found, the next iterations only refine it (Brent within +-3 %)
+            # the profile residual is not unimodal far from the optimum: a grid first, then
+            # parabolic refinement about its best point; once eta is found, the next iterations
+            # only refine it (within +-3 %)
             if state.get("eta_found"):
                 grid = np.array([0.97, 1.0, 1.03]) * state["eta"]
             else:
                 lo, hi = max(0.2, 0.4 * state["eta"]), min(30.0, 2.5 * state["eta"])
                 grid = np.geomspace(lo, hi, 41)
-            cost = [self._solve(task, state, e, data)[2] for e in grid]
+            cost = evaluate(np.append(grid, state["eta"]))[:-1]
             k = int(np.argmin(cost))
-            res = scipy.optimize.minimize_scalar(
-                lambda e: self._solve(task, state, e, data)[2],
-                bounds=(grid[max(k - 1, 0)], grid[min(k + 1, grid.shape[0] - 1)]), method="bounded",
-                options={"xatol": 1e-6},
-            )
-            best_eta, best_cost = (float(res.x), float(res.fun)) if res.fun <= cost[k] else (float(grid[k]), cost[k])
+            self._refine(evaluate, float(grid[max(k - 1, 0)]), float(grid[min(k + 1, grid.shape[0] - 1)]), float(grid[k]))
+            best_eta = min(tried, key=lambda e: tried[e][0])
+            best_cost = tried[best_eta][0]
             # Move eta only when the data say so: a likelihood-ratio test against the current
             # estimate (the residual is a weighted mean square; n_eff bins, noise from the fit).
-            current = self._solve(task, state, state["eta"], data)[2]
-            n_eff = sum(len(it["phase"]) for it in state["data"]) * task.dims
+            current = tried[float(state["eta"])][0]
+            n_eff = stacked["phase"].shape[0] * task.dims
             sigma2 = max(best_cost, 1e-12)
             if current - best_cost > 10.0 * sigma2 * 2 / n_eff:
                 state["eta"] = best_eta
                 if 0 < k < grid.shape[0] - 1:  # an interior optimum: found, from now on refined
                     state["eta_found"] = True
-        K, zeta, _ = self._solve(task, state, None, data)
+        else:
+            evaluate(np.array([state["eta"]]))
+        _, K, zeta = tried[float(state["eta"])]
         w_min = np.linalg.eigvalsh(K).min()
         if w_min < 5.0:  # not identified or implausible: keep the prior stiffness
             K = np.eye(task.dims) * state["K0"]
@@ -679,8 +772,8 @@ class Best:
             # the impedance loop's own repeatable tracking error, learned phase by phase (at a
             # steady tempo only: it was measured at one tempo and would be wrong at another)
             x = x - np.asarray(state["comp"], dtype=float).reshape(n, task.dims)
-        return Plan({"kind": "samples", "phase": phase.tolist(), "x": x.tolist(), "duration_s": task.iteration_s,
-                     "tracking": tracking, "x_h": xh.tolist(), "stiffness": K.tolist(), "prescribed": not ident},
+        return Plan({"kind": "samples", "phase": phase, "x": x, "duration_s": task.iteration_s,
+                     "tracking": tracking, "x_h": xh, "stiffness": K.tolist(), "prescribed": not ident},
                     not ident, "identification" if ident else "learning", params)
 
     def update(self, task: Task, state: dict[str, Any], meas: Measurement) -> dict[str, Any]:
@@ -689,7 +782,8 @@ class Best:
         phase = meas.t / T if T > 0 else meas.t
         n_bins = min(state["n_bins"], meas.t.shape[0])
         ph, (x, f), w = _bin_average(phase, [meas.x, meas.f_h], n_bins)
-        entry = {"phase": ph.tolist(), "x": x.tolist(), "f": f.tolist(), "w": (w / w.sum()).tolist()}
+        # arrays in memory; the saved state is JSON (SessionRun.learner_state)
+        entry = {"phase": ph, "x": x, "f": f, "w": w / w.sum()}
         # the newest ``memory`` iterations: enough to average the noise, and the state (and so a
         # saved session) stays bounded in size
         state["data"] = (state["data"] + [entry])[-state.get("memory", 6) :]
@@ -703,7 +797,7 @@ class Best:
             grid = np.linspace(0.0, 1.0, 1001)
             ph_e, (e,), _ = _bin_average(phase, [meas.x - meas.x_r], n_bins)
             e_grid = np.stack([np.interp(grid, ph_e, e[:, d]) for d in range(task.dims)], axis=1)
-            state["comp"] = e_grid.ravel().tolist()
+            state["comp"] = e_grid.ravel()
         state["j"] += 1
         return self._fit(task, state)
 

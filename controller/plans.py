@@ -19,10 +19,13 @@ from typing import Any
 
 import numpy as np
 import scipy.interpolate
+import scipy.linalg
+import scipy.linalg.lapack
 import scipy.signal
 from numpy.typing import NDArray
 
 from controller import dmp as dmp_mod
+from controller.errors import NumericalError
 from controller.minjerk import minimum_jerk_derivatives
 from controller.smoothing import savgol
 
@@ -64,6 +67,39 @@ def samples_plan(phase: NDArray[np.float64], x: NDArray[np.float64], duration_s:
             "duration_s": float(duration_s)}
 
 
+def _clamped_spline(phase: NDArray[np.float64], xs: NDArray[np.float64], at: NDArray[np.float64]):
+    """The clamped cubic spline through ``(phase, xs)`` (zero end slopes) and its first two
+    derivatives at ``at`` (inside ``phase``'s range).
+
+    On a uniform grid — every plan ``best`` makes — the knot slopes solve the tridiagonal
+    ``m_{i-1} + 4 m_i + m_{i+1} = 3 (y_{i+1} - y_{i-1}) / h`` (``scipy.linalg.solve_banded``) and the
+    pieces are evaluated in Hermite form: the spline ``scipy.interpolate.CubicSpline(...,
+    bc_type="clamped")`` builds (tested against it), without its set-up cost. Any other grid goes
+    to ``CubicSpline`` itself.
+    """
+    n = phase.shape[0]
+    h = (phase[-1] - phase[0]) / (n - 1)
+    if n < 4 or float(np.max(np.abs(np.diff(phase) - h))) > 1e-9 * h:
+        spline = scipy.interpolate.CubicSpline(phase, xs, axis=0, bc_type="clamped")
+        return spline(at), spline(at, 1), spline(at, 2)
+    slopes = np.zeros_like(xs)
+    off = np.ones(n - 3)
+    _, _, _, inner, info = scipy.linalg.lapack.dgtsv(off, np.full(n - 2, 4.0), off, 3.0 * (xs[2:] - xs[:-2]) / h)
+    if info != 0:  # cannot happen: the system is strictly diagonally dominant
+        raise NumericalError("plan", f"the spline's tridiagonal solve failed (LAPACK info {info})")
+    slopes[1:-1] = inner
+    pos = (at - phase[0]) / h
+    i = np.clip(pos.astype(np.intp), 0, n - 2)
+    s = (pos - i)[:, None]
+    y0, y1, m0, m1 = xs[i], xs[i + 1], slopes[i] * h, slopes[i + 1] * h
+    s2 = s * s
+    s3 = s2 * s
+    x = (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * m0 + (3 * s2 - 2 * s3) * y1 + (s3 - s2) * m1
+    dx = ((6 * s2 - 6 * s) * (y0 - y1) + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1) / h
+    ddx = ((12 * s - 6) * (y0 - y1) + (6 * s - 4) * m0 + (6 * s - 2) * m1) / (h * h)
+    return x, dx, ddx
+
+
 def evaluate(plan: dict[str, Any], t: NDArray[np.float64], *, time_scale: float = 1.0, desired_force=None):
     """Sample ``plan`` at times ``t`` [s]; ``time_scale`` stretches the plan's timeline.
 
@@ -96,12 +132,10 @@ def evaluate(plan: dict[str, Any], t: NDArray[np.float64], *, time_scale: float 
         xs = np.asarray(plan["x"], dtype=float)
         if xs.ndim == 1:
             xs = xs[:, None]
-        ph = np.clip(t / (plan["duration_s"] * time_scale), phase[0], phase[-1])
-        spline = scipy.interpolate.CubicSpline(phase, xs, axis=0, bc_type="clamped")
-        x = spline(ph)
+        raw = t / (plan["duration_s"] * time_scale)
+        ph = np.clip(raw, phase[0], phase[-1])
         scale = 1.0 / (plan["duration_s"] * time_scale)
-        inside = ((t / (plan["duration_s"] * time_scale) > phase[0]) & (t / (plan["duration_s"] * time_scale) < phase[-1]))[:, None]
-        v = spline(ph, 1) * scale * inside
-        a = spline(ph, 2) * scale**2 * inside
-        return x, v, a
+        inside = ((raw > phase[0]) & (raw < phase[-1]))[:, None]
+        x, dx, ddx = _clamped_spline(phase, xs, ph)
+        return x, dx * scale * inside, ddx * scale**2 * inside
     raise ValueError(f"unknown plan kind {kind!r}")

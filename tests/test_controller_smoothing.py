@@ -41,3 +41,21 @@ def test_savgol_rejects_an_even_or_too_long_window() -> None:
         savgol(np.zeros((20, 1)), 6, 3)
     with pytest.raises(ValueError, match="odd window"):
         savgol(np.zeros((5, 1)), 7, 3)
+
+
+def test_uniform_clamped_spline_equals_scipy_cubic_spline() -> None:
+    """controller.plans' spline of a uniform phase grid against its oracle,
+    ``scipy.interpolate.CubicSpline(bc_type="clamped")``: values and two derivatives, at the knots,
+    between them and at both ends; a non-uniform grid goes to CubicSpline itself."""
+    import scipy.interpolate
+
+    from controller.plans import _clamped_spline
+
+    rng = np.random.default_rng(0)
+    for phase in (np.linspace(0.0, 1.0, 1001), np.linspace(0.0, 1.0, 5), np.sort(rng.uniform(0.0, 1.0, 50))):
+        xs = rng.normal(size=(phase.shape[0], 2)).cumsum(axis=0) * 1e-3
+        at = np.concatenate([phase, rng.uniform(phase[0], phase[-1], 3000), [phase[0], phase[-1]]])
+        oracle = scipy.interpolate.CubicSpline(phase, xs, axis=0, bc_type="clamped")
+        for deriv, got in enumerate(_clamped_spline(phase, xs, at)):
+            want = oracle(at, deriv)
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-11 * np.abs(want).max())
