@@ -235,8 +235,8 @@ def _violation(robot: RobotParams, x, v, f_true) -> tuple[int | None, str | None
     """First sample index that breaks the safety envelope, and why."""
     n = x.shape[0]
     bad_ws = ~in_workspace(x)
-    bad_speed = np.linalg.norm(v, axis=1) > robot.max_speed_m_s
-    over = np.linalg.norm(f_true, axis=1) > robot.max_force_n
+    bad_speed = np.einsum("ij,ij->i", v, v) > robot.max_speed_m_s**2
+    over = np.einsum("ij,ij->i", f_true, f_true) > robot.max_force_n**2
     window = max(1, int(round(robot.force_window_s * robot.control_hz)))
     bad_force = np.zeros(n, dtype=bool)
     if over.any():
@@ -426,11 +426,11 @@ class IterationStepper:
         self._f_true = f
         # safety supervisor
         if self._freeze is None and not self._stop_requested:
-            self._over = self._over + 1 if np.linalg.norm(f) > self.robot.max_force_n else 0
+            self._over = self._over + 1 if float(f @ f) > self.robot.max_force_n**2 else 0
             reason = None
             if not in_workspace(x[None, :])[0]:
                 reason = "workspace"
-            elif np.linalg.norm(v) > self.robot.max_speed_m_s:
+            elif float(v @ v) > self.robot.max_speed_m_s**2:
                 reason = "speed"
             elif self._over >= self._window:
                 reason = "force"

@@ -459,16 +459,21 @@ class FixedImpedance:
 
 
 def _bin_average(t: NDArray[np.float64], arrays: list[NDArray[np.float64]], n_bins: int):
-    """Average samples into ``n_bins`` equal time bins (an anti-aliased decimation)."""
+    """Average samples into ``n_bins`` equal time bins (an anti-aliased decimation).
+
+    ``t`` is increasing, so each bin is a run of consecutive samples: one ``reduceat`` sums
+    every column of every array at once."""
     edges = np.linspace(t[0], t[-1] + 1e-12, n_bins + 1)
     idx = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, n_bins - 1)
-    counts = np.bincount(idx, minlength=n_bins).astype(float)
-    keep = counts > 0
-    out = []
-    for a in [t[:, None], *arrays]:
-        sums = np.stack([np.bincount(idx, weights=a[:, d], minlength=n_bins) for d in range(a.shape[1])], axis=1)
-        out.append(sums[keep] / counts[keep, None])
-    return out[0][:, 0], out[1:], counts[keep]
+    starts = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])  # the first sample of each non-empty bin
+    counts = np.diff(np.r_[starts, t.shape[0]]).astype(float)
+    cols = np.concatenate([t[:, None], *arrays], axis=1)
+    means = np.add.reduceat(cols, starts, axis=0) / counts[:, None]
+    out, at = [], 1
+    for a in arrays:
+        out.append(means[:, at : at + a.shape[1]])
+        at += a.shape[1]
+    return means[:, 0], out, counts
 
 
 def _gauss_basis(phase: NDArray[np.float64], n: int) -> NDArray[np.float64]:
@@ -593,10 +598,28 @@ class Best:
         B^T W f (nb, dims) and f^T W f."""
         data = state["data"]
         phase, x, f, w = (np.concatenate([np.asarray(it[k], dtype=float) for it in data]) for k in ("phase", "x", "f", "w"))
-        B = _gauss_basis(phase, n_basis)
+        B = np.concatenate([Best._entry_basis(it, n_basis) for it in data])
         WB = B * w[:, None]
         return {"phase": phase, "x": x, "f": f, "w": w, "WB": WB, "BWB": WB.T @ B, "BWf": WB.T @ f,
                 "fWf": float(np.sum(w[:, None] * f * f))}
+
+    #: each stored iteration's basis, by the identity of its phase array (kept alive beside it)
+    _basis_memo: dict[tuple[int, int], tuple[Any, NDArray[np.float64]]] = {}
+
+    @staticmethod
+    def _entry_basis(entry: dict[str, Any], n_basis: int) -> NDArray[np.float64]:
+        ph = entry["phase"]
+        memo = Best._basis_memo
+        key = (id(ph), n_basis)
+        hit = memo.get(key)
+        if hit is not None and hit[0] is ph:
+            return hit[1]
+        B = _gauss_basis(np.asarray(ph, dtype=float), n_basis)
+        if isinstance(ph, np.ndarray):  # a list (a resumed state) is converted anew each time
+            if len(memo) >= 64:
+                memo.pop(next(iter(memo)))
+            memo[key] = (ph, B)
+        return B
 
     def _solve_batch(self, task: Task, state, etas: NDArray[np.float64] | None, st: dict[str, Any]):
         """Weighted LS for (K, zeta) over every stored iteration, for each candidate ``eta`` at once.
@@ -678,7 +701,7 @@ class Best:
                 v = float(pts[int(np.argmin(c))])
             step = abs(v - m)
             m = v
-            if step < xatol and h <= 4 * xatol:
+            if step < xatol and h <= 100 * xatol:
                 break
             h = min(h, max(2 * step, xatol))
         evaluate(np.array([m]))
@@ -721,7 +744,7 @@ class Best:
         else:
             evaluate(np.array([state["eta"]]))
         _, K, zeta = tried[float(state["eta"])]
-        w_min = np.linalg.eigvalsh(K).min()
+        w_min = float(K[0, 0]) if task.dims == 1 else np.linalg.eigvalsh(K).min()
         if w_min < 5.0:  # not identified or implausible: keep the prior stiffness
             K = np.eye(task.dims) * state["K0"]
         state["K"] = K.tolist()
@@ -754,7 +777,9 @@ class Best:
         Kinv = np.linalg.inv(K)
         x = xh.copy()
         if not ident and task.prescription.active:
-            for _ in range(4):  # x_r = x_h^ - K^-1 f_d(x_r)   (Eq. (17))
+            # x_r = x_h^ - K^-1 f_d(x_r)   (Eq. (17)); read on the task's nominal path, f_d does not
+            # depend on x_r and one step solves it, otherwise a fixed-point iteration
+            for _ in range(1 if task.nominal_position is not None else 4):
                 v = np.gradient(x, t, axis=0)
                 f = task.desired_force(t, x, v, True)
                 x = xh - f @ Kinv.T
@@ -781,7 +806,7 @@ class Best:
         T = meas.duration_s
         phase = meas.t / T if T > 0 else meas.t
         n_bins = min(state["n_bins"], meas.t.shape[0])
-        ph, (x, f), w = _bin_average(phase, [meas.x, meas.f_h], n_bins)
+        ph, (x, f, e), w = _bin_average(phase, [meas.x, meas.f_h, meas.x - meas.x_r], n_bins)
         # arrays in memory; the saved state is JSON (SessionRun.learner_state)
         entry = {"phase": ph, "x": x, "f": f, "w": w / w.sum()}
         # the newest ``memory`` iterations: enough to average the noise, and the state (and so a
@@ -795,8 +820,7 @@ class Best:
         # c_{j+1} = c_j + r_j is c_{j+1} = e_j = (x - x_r)(phi). Positions only: no force noise.
         if not meas.stopped:
             grid = np.linspace(0.0, 1.0, 1001)
-            ph_e, (e,), _ = _bin_average(phase, [meas.x - meas.x_r], n_bins)
-            e_grid = np.stack([np.interp(grid, ph_e, e[:, d]) for d in range(task.dims)], axis=1)
+            e_grid = np.stack([np.interp(grid, ph, e[:, d]) for d in range(task.dims)], axis=1)
             state["comp"] = e_grid.ravel()
         state["j"] += 1
         return self._fit(task, state)

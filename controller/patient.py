@@ -140,7 +140,10 @@ class PatientModel:
         x_h = self._intended_memo(np.asarray(t, dtype=float), speed_factor)
         phase = rng.uniform(0.0, 2 * math.pi, size=self.dims)
         freq = self.tremor_frequency_hz * rng.uniform(0.9, 1.1)
-        trem = self.tremor_amplitude_n * np.sin(2 * math.pi * freq * t[:, None] + phase[None, :])
+        if self.tremor_amplitude_n > 0:
+            trem = self.tremor_amplitude_n * np.sin(2 * math.pi * freq * t[:, None] + phase[None, :])
+        else:  # (the draws above happen all the same: the same seed gives the same noise)
+            trem = np.zeros((n, self.dims))
         noise = rng.normal(0.0, self.sensor_noise_n, size=(n, self.dims)) if self.sensor_noise_n > 0 else np.zeros((n, self.dims))
         return Realization(speed_factor, x_h, trem, noise)
 
