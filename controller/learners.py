@@ -419,12 +419,17 @@ class P2PILC:
         x_prev = np.asarray(state["x"], dtype=float)
         t = task.grid()
         n = t.shape[0]
-        hold = np.minimum(np.arange(n), x_prev.shape[0] - 1)  # held past the end of a shorter iteration
-        x_old = x_prev[hold]
-        f_e = meas.f_h - meas.f_d
-        f_e = f_e[np.minimum(np.arange(n), f_e.shape[0] - 1)]
+        x_old = _held(x_prev, n)  # held past the end of a shorter iteration
+        f_e = _held(meas.f_h - meas.f_d, n)
         x_new = x_old + state["gamma"] * f_e  # x_r,j = x_r,j-1 + gamma f_e  (45)
         return {**state, "t": t, "x": x_new, "j": state["j"] + 1}
+
+
+def _held(a: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    """The first ``n`` rows of ``a``, its last row repeated when it is shorter."""
+    if a.shape[0] >= n:
+        return a[:n]
+    return np.concatenate([a, np.repeat(a[-1:], n - a.shape[0], axis=0)])
 
 
 class FixedImpedance:

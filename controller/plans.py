@@ -88,15 +88,17 @@ def _clamped_spline(phase: NDArray[np.float64], xs: NDArray[np.float64], at: NDA
     if info != 0:  # cannot happen: the system is strictly diagonally dominant
         raise NumericalError("plan", f"the spline's tridiagonal solve failed (LAPACK info {info})")
     slopes[1:-1] = inner
+    # each piece as a cubic in s in [0, 1]: x = y0 + c1 s + c2 s^2 + c3 s^3 (slopes times h)
+    m = slopes * h
+    dy = xs[1:] - xs[:-1]
+    coef = np.stack([xs[:-1], m[:-1], 3.0 * dy - 2.0 * m[:-1] - m[1:], m[:-1] + m[1:] - 2.0 * dy])
     pos = (at - phase[0]) / h
     i = np.clip(pos.astype(np.intp), 0, n - 2)
-    s = (pos - i)[:, None]
-    y0, y1, m0, m1 = xs[i], xs[i + 1], slopes[i] * h, slopes[i + 1] * h
-    s2 = s * s
-    s3 = s2 * s
-    x = (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * m0 + (3 * s2 - 2 * s3) * y1 + (s3 - s2) * m1
-    dx = ((6 * s2 - 6 * s) * (y0 - y1) + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1) / h
-    ddx = ((12 * s - 6) * (y0 - y1) + (6 * s - 4) * m0 + (6 * s - 2) * m1) / (h * h)
+    s = np.repeat((pos - i)[:, None], xs.shape[1], axis=1)
+    c0, c1, c2, c3 = np.take(coef, i, axis=1)  # one gather for all four, each contiguous
+    x = c0 + s * (c1 + s * (c2 + s * c3))
+    dx = (c1 + s * (2.0 * c2 + s * (3.0 * c3))) / h
+    ddx = (2.0 * c2 + s * (6.0 * c3)) / (h * h)
     return x, dx, ddx
 
 
