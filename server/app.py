@@ -3,6 +3,7 @@
 Resources are made in the lifespan, not at import (STYLE.md 11): the database (migrated to head
 when ``PHRI_MIGRATE_ON_START``), the token key, the password hasher and the session runner, all on
 ``app.state``. Sessions a previous process left ``queued`` or ``running`` become ``interrupted``.
+Once started, the app's objects are frozen out of the garbage collector (``gc.freeze``).
 
 Domains plug in by convention: every ``server.<domain>.router`` module's ``router`` is mounted
 under ``/api/v1``. Two later domains are optional until they exist: ``server.reports`` and
@@ -14,6 +15,7 @@ with ``app.state.runner.subscribe``).
 
 from __future__ import annotations
 
+import gc
 import importlib
 import importlib.util
 import logging
@@ -86,8 +88,14 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
                 mod = _optional(f"server.{domain}.lifespan")
                 if mod is not None and hasattr(mod, "lifespan"):
                     await stack.enter_async_context(mod.lifespan(app))
+            # Everything made so far lives as long as the app: out of the collector's way, so a
+            # full collection looks only at what requests and sessions allocate (it took ~100 ms
+            # over the whole heap, a pause every few seconds under load).
+            gc.collect()
+            gc.freeze()
             yield
     finally:
+        gc.unfreeze()
         await run_in_threadpool(runner.shutdown)
         if pool is not None:
             pool.shutdown()

@@ -8,6 +8,7 @@
   ``BEGIN IMMEDIATE`` (a deferred one that reads first can fail at once with "database is
   locked" when it upgrades to write); writers of this process queue on a lock, not on SQLite's
   polling busy handler.
+* JSON columns accept :class:`EncodedJSON`, text encoded beforehand (by a compute worker), as is.
 * Arrays are stored as ``np.save`` bytes (:class:`NDArray`, :class:`ArrayBundle`): compact and
   read back bit-exact.
 """
@@ -15,6 +16,7 @@
 from __future__ import annotations
 
 import io
+import json
 import threading
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
@@ -66,6 +68,19 @@ class UTCDateTime(TypeDecorator[datetime]):
         if value is None:
             return None
         return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
+
+
+class EncodedJSON(str):
+    """JSON text for a ``JSON`` column, stored as it is instead of being encoded again.
+
+    Large values (a learner's state) are encoded where they are made, in a worker process: in the
+    web server's process their encoding held the GIL for tens of milliseconds per iteration.
+    """
+
+
+def json_serializer(value: Any) -> str:
+    """The engines' JSON encoder: :func:`json.dumps`, except that :class:`EncodedJSON` passes through."""
+    return value if isinstance(value, EncodedJSON) else json.dumps(value)
 
 
 def array_to_bytes(a: np.ndarray) -> bytes:
@@ -127,6 +142,7 @@ def make_engine(url: str, *, sqlite_foreign_keys: bool = True, **kwargs: Any) ->
     foreign keys ON cascade-deletes its children (DESIGN.md §8).
     """
     u = make_url(url)
+    kwargs.setdefault("json_serializer", json_serializer)
     if u.get_backend_name() != "sqlite":
         kwargs.setdefault("pool_pre_ping", True)
         if u.get_backend_name() == "postgresql":

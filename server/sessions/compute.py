@@ -4,8 +4,10 @@ A session's numerics are CPU-bound Python and numpy; in the server's own process
 request threads (reads at 100 requests/s went from a 10 ms to a 420 ms p99 while a fast session
 ran) and the requests starved the simulation. Here each iteration is one task for a process pool
 (``spawn``): the worker rebuilds ``SessionRun(scenario, learner_state=state)`` — which the core
-guarantees resumes exactly — runs one iteration and returns the record and the new state. The
-parent's runner thread only persists and publishes.
+guarantees resumes exactly — runs one iteration and returns the record, the new state (pickled:
+opaque bytes to the parent) and that state encoded as JSON text for its column. The parent's
+runner thread only persists and publishes: no per-iteration encoding in the web server's process,
+whose GIL and garbage collector the requests share.
 
 :class:`PooledSessionRun` has the interface of ``controller.session.SessionRun`` that the runner
 and its pacers use, so pacing strategies work unchanged on either.
@@ -16,6 +18,7 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
+import pickle
 import threading
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -78,6 +81,40 @@ def _learned(scenario: dict[str, Any], state: dict[str, Any]) -> tuple[Any, ...]
         return ("ok", SessionRun(scenario, learner_state=state).learned_trajectory())
     except ControllerError as exc:
         return _error(exc)
+
+
+# The web server's process keeps the scenario and the learner's state as opaque pickled bytes: a
+# learner's state is thousands of small lists, and unpickling it there after every iteration fed
+# its garbage collector, whose full collections then paused requests for ~100 ms.
+
+
+def _pack(value: Any) -> bytes:
+    return pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def _unpack(blob: bytes | None) -> Any:
+    return None if blob is None else pickle.loads(blob)
+
+
+def _open_packed(scenario: bytes, state: bytes | None) -> tuple[Any, ...]:
+    result = _open(_unpack(scenario), _unpack(state))
+    return result if result[0] == "error" else (*result[:3], _pack(result[3]))
+
+
+def _step(scenario: bytes, state: bytes, halts: int) -> tuple[Any, ...]:
+    """:func:`_iterate` on packed values; the new state comes back packed and also encoded as JSON
+    text for its column, here in the (low-priority) worker rather than in the web server."""
+    from server.sessions.records import encode_json
+
+    result = _iterate(_unpack(scenario), _unpack(state), halts)
+    if result[0] == "error":
+        return result
+    ok, record, new_state, completed, halts = result
+    return (ok, record, _pack(new_state), completed, halts, encode_json(new_state))
+
+
+def _learned_packed(scenario: bytes, state: bytes) -> tuple[Any, ...]:
+    return _learned(_unpack(scenario), _unpack(state))
 
 
 # -- in the server process ---------------------------------------------------------------------
@@ -148,21 +185,27 @@ class PooledSessionRun:
         self, pool: ComputePool, scenario: dict[str, Any], learner_state: dict[str, Any] | None
     ) -> None:
         self._pool = pool
-        self._scenario = scenario
-        self.total, self.completed, self._state = pool.call(_open, scenario, learner_state)
+        self._scenario = _pack(scenario)
+        packed_state = None if learner_state is None else _pack(learner_state)
+        self.total, self.completed, self._state = pool.call(_open_packed, self._scenario, packed_state)
         self.consecutive_halts = 0
+        self._encoded: str | None = None
 
     def run_iteration(self) -> dict[str, Any]:
-        record, self._state, self.completed, self.consecutive_halts = self._pool.call(
-            _iterate, self._scenario, self._state, self.consecutive_halts
+        record, self._state, self.completed, self.consecutive_halts, self._encoded = self._pool.call(
+            _step, self._scenario, self._state, self.consecutive_halts
         )
         return record
 
     def learner_state(self) -> dict[str, Any]:
-        return self._state
+        return _unpack(self._state)  # type: ignore[no-any-return]
+
+    def encoded_learner_state(self) -> str | None:
+        """The state after the last iteration as JSON text (``records.encode_json``), if one ran."""
+        return self._encoded
 
     def learned_trajectory(self) -> dict[str, Any]:
-        (learned,) = self._pool.call(_learned, self._scenario, self._state)
+        (learned,) = self._pool.call(_learned_packed, self._scenario, self._state)
         return learned
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any
 
@@ -15,8 +16,12 @@ def jsonable(v: Any) -> Any:
     if isinstance(v, dict):
         return {str(k): jsonable(x) for k, x in v.items()}
     if isinstance(v, list | tuple):
+        if all(type(x) is float for x in v) and all(map(math.isfinite, v)):
+            return list(v)  # the common case (a learner's sample vectors), without a call per number
         return [jsonable(x) for x in v]
     if isinstance(v, np.ndarray):
+        if v.dtype.kind in "biu" or (v.dtype.kind == "f" and bool(np.isfinite(v).all())):
+            return v.tolist()  # already plain Python numbers, none of them NaN or inf
         return jsonable(v.tolist())
     if isinstance(v, bool | np.bool_):
         return bool(v)
@@ -26,6 +31,15 @@ def jsonable(v: Any) -> Any:
         f = float(v)
         return f if math.isfinite(f) else None
     return v
+
+
+def encode_json(v: Any) -> str:
+    """``jsonable(v)`` as JSON text, for a JSON column (see :class:`server.db.EncodedJSON`).
+
+    A learner's state is a few hundred kB of JSON after every iteration; the compute worker
+    encodes it, so the web server's process only stores the text.
+    """
+    return json.dumps(jsonable(v))
 
 
 def finite_or_none(v: Any) -> float | None:

@@ -35,9 +35,9 @@ from typing import Any, Protocol
 
 from sqlalchemy import select, update
 
-from server.db import Database, rowcount, utcnow
+from server.db import Database, EncodedJSON, rowcount, utcnow
 from server.sessions.models import SessionIteration, TherapySession
-from server.sessions.records import iteration_fields, jsonable
+from server.sessions.records import encode_json, iteration_fields
 
 log = logging.getLogger("phri.runner")
 
@@ -60,6 +60,14 @@ def controller_run(scenario: dict[str, Any], learner_state: dict[str, Any] | Non
     from controller.session import SessionRun
 
     return SessionRun(scenario, learner_state=learner_state)
+
+
+def _encoded_state(run: SessionRunLike) -> EncodedJSON:
+    """The run's learner state as JSON text: encoded by the compute worker if the run has one
+    (:class:`~server.sessions.compute.PooledSessionRun`), else here."""
+    encoded = getattr(run, "encoded_learner_state", None)
+    text = encoded() if encoded is not None else None
+    return EncodedJSON(text if text is not None else encode_json(run.learner_state()))
 
 
 class Pacer(Protocol):
@@ -292,7 +300,7 @@ class SessionRunner:
                     break
                 continue
             halts = 0
-            if self._persist(claim, record, run.learner_state()):
+            if self._persist(claim, record, _encoded_state(run)):
                 stop.set()  # a stop was requested through the database
             claim.completed += 1
             self._event("iteration", claim, "running", record)
@@ -350,8 +358,9 @@ class SessionRunner:
             & (TherapySession.status == "running")
         )
 
-    def _persist(self, claim: _Claim, record: dict[str, Any], learner_state: dict[str, Any]) -> bool:
+    def _persist(self, claim: _Claim, record: dict[str, Any], learner_state: EncodedJSON) -> bool:
         """Commit one iteration; returns whether a stop was requested in the database."""
+        fields = iteration_fields(record)  # before the transaction (on SQLite: the write lock)
         with self.db.transaction() as s:
             res = s.execute(
                 update(TherapySession)
@@ -369,13 +378,7 @@ class SessionRunner:
                 )
                 .values(learner_state=None)
             )
-            s.add(
-                SessionIteration(
-                    session_id=claim.session_id,
-                    learner_state=jsonable(learner_state),
-                    **iteration_fields(record),
-                )
-            )
+            s.add(SessionIteration(session_id=claim.session_id, learner_state=learner_state, **fields))
             return bool(
                 s.scalar(select(TherapySession.stop_requested).where(TherapySession.id == claim.session_id))
             )
