@@ -137,7 +137,7 @@ def update_times(repeats: int = 21) -> list[dict[str, Any]]:
                 res = simulate_iteration(session.scenario.robot, prep.inputs, prep.x0)
                 meas = Measurement(res.time, res.position, res.force_measured, res.force_desired, res.reference,
                                    prep.plan.prescribed, False)
-                state = session.learner_state()
+                state = session.state  # in memory, as the session updates it (learner_state() is its JSON copy)
                 key = "last" if last else "first"
                 learner, task = session.learner, session.task
                 row[f"update_{key}_s"] = _median_time(functools.partial(learner.update, task, state, meas), repeats)

@@ -42,6 +42,7 @@ prescribed force goes to zero and the controller switches to a soft critically d
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -205,7 +206,12 @@ def _closed_loop(
 
 def _discrete(kd: float, cd: float, stiffness: NDArray[np.float64], mass: float, dt: float) -> Discrete:
     """The FOH-discretised closed loop, cached per robot and arm."""
-    a, b = _closed_loop(kd, cd, stiffness, mass)
+    return _discrete_cached(float(kd), float(cd), stiffness.shape[0], stiffness.astype(float).tobytes(), float(mass), float(dt))
+
+
+@functools.lru_cache(maxsize=64)
+def _discrete_cached(kd: float, cd: float, n: int, stiffness: bytes, mass: float, dt: float) -> Discrete:
+    a, b = _closed_loop(kd, cd, np.frombuffer(stiffness).reshape(n, n), mass)
     return discretize(a, b, dt)
 
 
@@ -309,13 +315,13 @@ def simulate_iteration(
     v0 = np.zeros(n) if v0 is None else np.asarray(v0, dtype=float).reshape(n)
     s = _run_segment(robot, inp, np.concatenate([x0, v0]), hold=False)
     x, v = s[:, :n], s[:, n:]
-    f_true, _ = _forces(inp, x)
+    f_true = _forces(inp, x)[0]
     k_stop, reason = _violation(robot, x, v, f_true)
     if stop_at is not None and (k_stop is None or stop_at < k_stop):
         k_stop, reason = int(stop_at), "stop"
     kd, cd = _gains(robot, False)
     if k_stop is None:
-        f_true, f_meas = _forces(inp, x)
+        f_true, f_meas = f_true, f_true + inp.noise
         cmd = _command(robot, kd, cd, x, v, inp.x_r, inp.v_r, inp.a_r, inp.f_d)
         return IterationResult(inp.t, x, v, inp.x_r, inp.f_d, f_meas, f_true, inp.x_h, cmd)
     # Halt, as the stepper does: the step out of tick k_stop already runs the hold, with the

@@ -469,9 +469,11 @@ def _bin_average(t: NDArray[np.float64], arrays: list[NDArray[np.float64]], n_bi
     ``t`` is increasing, so each bin is a run of consecutive samples: one ``reduceat`` sums
     every column of every array at once."""
     edges = np.linspace(t[0], t[-1] + 1e-12, n_bins + 1)
-    idx = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, n_bins - 1)
-    starts = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])  # the first sample of each non-empty bin
-    counts = np.diff(np.r_[starts, t.shape[0]]).astype(float)
+    # sample i is in bin k when edges[k] <= t_i < edges[k + 1]: bin k starts at the first t_i >= edges[k]
+    bounds = np.searchsorted(t, edges, side="left")
+    counts = np.diff(bounds)
+    starts = bounds[:-1][counts > 0]
+    counts = counts[counts > 0].astype(float)
     cols = np.concatenate([t[:, None], *arrays], axis=1)
     means = np.add.reduceat(cols, starts, axis=0) / counts[:, None]
     out, at = [], 1
@@ -603,28 +605,33 @@ class Best:
         B^T W f (nb, dims) and f^T W f."""
         data = state["data"]
         phase, x, f, w = (np.concatenate([np.asarray(it[k], dtype=float) for it in data]) for k in ("phase", "x", "f", "w"))
-        B = np.concatenate([Best._entry_basis(it, n_basis) for it in data])
-        WB = B * w[:, None]
-        return {"phase": phase, "x": x, "f": f, "w": w, "WB": WB, "BWB": WB.T @ B, "BWf": WB.T @ f,
-                "fWf": float(np.sum(w[:, None] * f * f))}
+        parts = [Best._entry_products(it, n_basis) for it in data]
+        return {"phase": phase, "x": x, "f": f, "w": w, "WB": np.concatenate([p[0] for p in parts]),
+                "BWB": sum(p[1] for p in parts), "BWf": sum(p[2] for p in parts), "fWf": float(sum(p[3] for p in parts))}
 
-    #: each stored iteration's basis, by the identity of its phase array (kept alive beside it)
-    _basis_memo: dict[tuple[int, int], tuple[Any, NDArray[np.float64]]] = {}
+    #: each stored iteration's share of the normal equations, by the identity of its phase array
+    #: (kept alive beside it): an iteration's bins never change once stored
+    _entry_memo: dict[tuple[int, int], tuple[Any, tuple]] = {}
 
     @staticmethod
-    def _entry_basis(entry: dict[str, Any], n_basis: int) -> NDArray[np.float64]:
+    def _entry_products(entry: dict[str, Any], n_basis: int) -> tuple:
+        """(W B, B^T W B, B^T W f, f^T W f) of one stored iteration."""
         ph = entry["phase"]
-        memo = Best._basis_memo
+        memo = Best._entry_memo
         key = (id(ph), n_basis)
         hit = memo.get(key)
         if hit is not None and hit[0] is ph:
             return hit[1]
+        w = np.asarray(entry["w"], dtype=float)
+        f = np.asarray(entry["f"], dtype=float)
         B = _gauss_basis(np.asarray(ph, dtype=float), n_basis)
+        WB = B * w[:, None]
+        products = (WB, WB.T @ B, WB.T @ f, float(np.sum(w[:, None] * f * f)))
         if isinstance(ph, np.ndarray):  # a list (a resumed state) is converted anew each time
             if len(memo) >= 64:
                 memo.pop(next(iter(memo)))
-            memo[key] = (ph, B)
-        return B
+            memo[key] = (ph, products)
+        return products
 
     def _solve_batch(self, task: Task, state, etas: NDArray[np.float64] | None, st: dict[str, Any]):
         """Weighted LS for (K, zeta) over every stored iteration, for each candidate ``eta`` at once.
@@ -690,11 +697,13 @@ class Best:
                                            data if data is not None else self._stacked(state, state["n_basis"]))
         return K[0], zeta[0], float(resid[0])
 
-    def _refine(self, evaluate, lo: float, hi: float, m: float, xatol: float = 1e-6) -> None:
+    def _refine(self, evaluate, lo: float, hi: float, m: float, xatol: float = 1e-5) -> None:
         """Refine the profile residual's minimum in [lo, hi] from ``m``: parabolic steps through
         ``m - h, m, m + h``, the stencil shrinking to twice the last step (superlinear near a
         smooth minimum), with the vertex kept inside the stencil and the bracket (safeguards).
-        ``evaluate(etas) -> costs`` records every point it is asked for."""
+        ``evaluate(etas) -> costs`` records every point it is asked for; the caller takes the best.
+        ``xatol`` 10 us: a duration 10 us off moves the minimum-jerk path by < 6 um (< 0.6 mN at
+        100 N/m), far below the sensor noise."""
         h = (hi - lo) / 4
         for _ in range(30):
             pts = np.clip(np.array([m - h, m, m + h]), lo, hi)
@@ -707,9 +716,8 @@ class Best:
             step = abs(v - m)
             m = v
             if step < xatol and h <= 100 * xatol:
-                break
+                break  # the vertex is within xatol of a point already evaluated
             h = min(h, max(2 * step, xatol))
-        evaluate(np.array([m]))
 
     def _fit(self, task: Task, state) -> dict[str, Any]:
         state = dict(state)

@@ -48,9 +48,10 @@ def minimum_jerk(t: ArrayLike, start: ArrayLike, goal: ArrayLike, duration: floa
     x : ndarray, shape (n_steps, n_dims) [m]
     """
     t, x0, xf = _check(t, start, goal, duration)
-    tau = np.clip(t / duration, 0.0, 1.0)[:, None]
-    # x = (x0 - xf)(15 tau^4 - 6 tau^5 - 10 tau^3) + x0
-    return (x0 - xf) * (15 * tau**4 - 6 * tau**5 - 10 * tau**3) + x0
+    tau = np.clip(t / duration, 0.0, 1.0)
+    # x = (x0 - xf)(15 tau^4 - 6 tau^5 - 10 tau^3) + x0 = x0 + (xf - x0) tau^3 (10 - 15 tau + 6 tau^2)
+    shape = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+    return x0 + shape[:, None] * (xf - x0)
 
 
 def minimum_jerk_derivatives(
@@ -63,11 +64,13 @@ def minimum_jerk_derivatives(
     t, x0, xf = _check(t, start, goal, duration)
     tau_raw = t / duration
     inside = ((tau_raw > 0) & (tau_raw < 1))[:, None]
-    tau = np.clip(tau_raw, 0.0, 1.0)[:, None]
+    tau = np.clip(tau_raw, 0.0, 1.0)
+    tau2 = tau * tau
     d = xf - x0
-    x = x0 + d * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
-    v = d * (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration * inside
-    a = d * (60 * tau - 180 * tau**2 + 120 * tau**3) / duration**2 * inside
+    # 10 tau^3 - 15 tau^4 + 6 tau^5, its derivative 30 tau^2 (1 - tau)^2 and 60 tau (1 - tau)(1 - 2 tau)
+    x = x0 + (tau2 * tau * (10.0 + tau * (-15.0 + 6.0 * tau)))[:, None] * d
+    v = (tau2 * (30.0 + tau * (-60.0 + 30.0 * tau)) / duration * inside[:, 0])[:, None] * d
+    a = (tau * (60.0 + tau * (-180.0 + 120.0 * tau)) / duration**2 * inside[:, 0])[:, None] * d
     return x, v, a
 
 

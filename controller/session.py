@@ -31,7 +31,7 @@ from controller.hman import (
     clamp_to_workspace,
     simulate_iteration,
 )
-from controller.learners import Measurement, Plan, Task, get_learner, performance_index
+from controller.learners import Measurement, Plan, Task, get_learner
 from controller.scenario import Scenario, parse
 from controller.tracking import tracked_reference
 
@@ -180,13 +180,16 @@ class SessionRun:
         f_e = res.force_error
         f_e_true = res.true_force_error
         weight = self.scenario.robot.mass_kg if self.scenario.method == "paper-ilc" else 1.0
+        e2 = np.einsum("ij,ij->i", f_e, f_e)  # |f_e|^2 per sample
+        e2_true = np.einsum("ij,ij->i", f_e_true, f_e_true)
         return {
             "index": prep.index,
             "phase": prep.plan.phase,
             "duration_s": float(res.time[-1] - res.time[0]),
-            "performance_index": performance_index(res.time, f_e, weight),
-            "force_error_rms_n": float(np.sqrt(np.mean(np.sum(f_e**2, axis=1)))),
-            "true_force_error_rms_n": float(np.sqrt(np.mean(np.sum(f_e_true**2, axis=1)))),
+            # int ||weight f_e|| dt (performance_index), from the squared norms already at hand
+            "performance_index": float(np.trapezoid(abs(weight) * np.sqrt(e2), res.time)),
+            "force_error_rms_n": float(np.sqrt(e2.mean())),
+            "true_force_error_rms_n": float(np.sqrt(e2_true.mean())),
             "parameters": _jsonable(prep.plan.parameters),
             "prescribed": prep.plan.prescribed,
             "speed_factor": prep.speed_factor,
@@ -199,6 +202,12 @@ class SessionRun:
         }
 
     # -- what was learned --------------------------------------------------------------------
+
+    @property
+    def state(self) -> dict[str, Any]:
+        """The learner's state as the session holds it in memory (it may hold arrays; do not
+        change it). :meth:`learner_state` is its JSON form."""
+        return self._state
 
     def learner_state(self) -> dict[str, Any]:
         """The learner's state as JSON (pass back as ``learner_state=`` to resume)."""
