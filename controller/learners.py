@@ -466,21 +466,15 @@ class FixedImpedance:
 def _bin_average(t: NDArray[np.float64], arrays: list[NDArray[np.float64]], n_bins: int):
     """Average samples into ``n_bins`` equal time bins (an anti-aliased decimation).
 
-    ``t`` is increasing, so each bin is a run of consecutive samples: one ``reduceat`` sums
-    every column of every array at once."""
+    ``t`` is increasing, so each bin is a run of consecutive samples: ``reduceat`` sums them."""
     edges = np.linspace(t[0], t[-1] + 1e-12, n_bins + 1)
     # sample i is in bin k when edges[k] <= t_i < edges[k + 1]: bin k starts at the first t_i >= edges[k]
     bounds = np.searchsorted(t, edges, side="left")
     counts = np.diff(bounds)
     starts = bounds[:-1][counts > 0]
     counts = counts[counts > 0].astype(float)
-    cols = np.concatenate([t[:, None], *arrays], axis=1)
-    means = np.add.reduceat(cols, starts, axis=0) / counts[:, None]
-    out, at = [], 1
-    for a in arrays:
-        out.append(means[:, at : at + a.shape[1]])
-        at += a.shape[1]
-    return means[:, 0], out, counts
+    out = [np.add.reduceat(a, starts, axis=0) / counts[:, None] for a in arrays]
+    return np.add.reduceat(t, starts) / counts, out, counts
 
 
 def _gauss_basis(phase: NDArray[np.float64], n: int) -> NDArray[np.float64]:
@@ -633,6 +627,27 @@ class Best:
             memo[key] = (ph, products)
         return products
 
+    def _entry_normal(self, task: Task, state, entry: dict[str, Any]):
+        """One stored iteration's (M, b, f^T W f, sum w) under the (demonstration) prior,
+        remembered by identity."""
+        ph, prior = entry["phase"], state["prior"]
+        memo = Best._entry_memo
+        key = (id(ph), -1 - id(prior))
+        hit = memo.get(key)
+        if hit is not None and hit[0] is ph and hit[1][0] is prior:
+            return hit[1][1]
+        WB, BWB, BWf, fWf = self._entry_products(entry, state["n_basis"])
+        x, w = np.asarray(entry["x"], dtype=float), np.asarray(entry["w"], dtype=float)
+        st = {"x": x, "f": np.asarray(entry["f"], dtype=float), "w": w, "WB": WB, "BWB": BWB, "BWf": BWf}
+        d = (x - self._prior(task, state, np.asarray(ph, dtype=float)))[None]
+        M, b = self._normal(task, state, d, st)
+        value = (M, b, fWf, float(w.sum()))
+        if isinstance(ph, np.ndarray):
+            if len(memo) >= 64:
+                memo.pop(next(iter(memo)))
+            memo[key] = (ph, (prior, value))
+        return value
+
     def _solve_batch(self, task: Task, state, etas: NDArray[np.float64] | None, st: dict[str, Any]):
         """Weighted LS for (K, zeta) over every stored iteration, for each candidate ``eta`` at once.
 
@@ -647,8 +662,6 @@ class Best:
             residual = f^T W f - 2 theta.b + theta.M theta (+ the prior's term).
         """
         dims, nb = task.dims, state["n_basis"]
-        nk = 1 if dims == 1 else 3
-        E = _K_MAPS[dims]  # (dims, dims, nk): row a maps d to the unknowns of f_a
         e = np.array([state["eta"]]) if etas is None else np.asarray(etas, dtype=float)
         d = st["x"][None] - self._priors(task, state, st["phase"], e)  # (g, n, dims)
         if dims == 1 and nb == 0:  # the minimum-jerk prior in 1-D: one unknown, in closed form
@@ -658,6 +671,14 @@ class Best:
             k = (lam1 * state["K0"] - T1) / (S1 + lam1 + 1e-9)
             resid1 = st["fWf"] + 2 * k * T1 + k * k * S1 + lam1 * (k - state["K0"]) ** 2
             return k[:, None, None], np.zeros((e.shape[0], 0)), resid1
+        M, b = self._normal(task, state, d, st)
+        return self._solve_normal(task, state, M, b, st["fWf"], float(st["w"].sum()))
+
+    def _normal(self, task: Task, state, d: NDArray[np.float64], st: dict[str, Any]):
+        """The normal equations (M (g, p, p), b (g, p)) for the rows of ``st`` with ``d = x - p``."""
+        dims, nb = task.dims, state["n_basis"]
+        nk = 1 if dims == 1 else 3
+        E = _K_MAPS[dims]  # (dims, dims, nk): row a maps d to the unknowns of f_a
         g = d.shape[0]
         dW = d * st["w"][None, :, None]
         S = np.swapaxes(dW, 1, 2) @ d  # (g, dims, dims)
@@ -677,15 +698,22 @@ class Best:
                 M[:, :nk, blk] = np.swapaxes(cross, 1, 2)
                 M[:, blk, blk] = st["BWB"]
                 b[:, blk] = st["BWf"][:, a]
+        return M, b
+
+    def _solve_normal(self, task: Task, state, M, b, fWf: float, w_sum: float):
+        """Solve the normal equations with the weak prior on K: (K, zeta, residual) per batch row."""
+        dims = task.dims
+        nk = 1 if dims == 1 else 3
+        p = M.shape[-1]
         k0 = np.array([state["K0"]] if dims == 1 else [state["K0"], 0.0, state["K0"]])
-        lam = state["prior_weight"] * dims * float(st["w"].sum())
+        lam = state["prior_weight"] * dims * w_sum
         reg = np.zeros(p)
         reg[:nk] = lam
         rhs = b.copy()
         rhs[:, :nk] += lam * k0
         theta = np.linalg.solve(M + np.diag(reg) + 1e-9 * np.eye(p), rhs[..., None])[..., 0]  # (g, p)
         Mt = (M @ theta[..., None])[..., 0]
-        resid = st["fWf"] - 2 * np.sum(theta * b, axis=1) + np.sum(theta * Mt, axis=1)
+        resid = fWf - 2 * np.sum(theta * b, axis=1) + np.sum(theta * Mt, axis=1)
         resid = resid + np.sum(reg[:nk] * (theta[:, :nk] - k0) ** 2, axis=1)
         kv = theta[:, :nk]
         K = kv[:, :, None] if dims == 1 else np.stack([kv[:, [0, 1]], kv[:, [1, 2]]], axis=1)
@@ -721,7 +749,8 @@ class Best:
 
     def _fit(self, task: Task, state) -> dict[str, Any]:
         state = dict(state)
-        stacked = self._stacked(state, state["n_basis"])
+        # every stored bin at once (the eta search re-reads the prior on all of them)
+        stacked: dict[str, Any] = self._stacked(state, state["n_basis"]) if state["prior"] is None else {}
         tried: dict[float, tuple[float, NDArray[np.float64], NDArray[np.float64]]] = {}
 
         def evaluate(etas: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -730,19 +759,40 @@ class Best:
                 tried[float(e)] = (float(cost[i]), K[i], zeta[i])
             return cost
 
-        if state["prior"] is None and state["data"]:
+        if state["prior"] is not None and state["data"]:
+            # a demonstration prior does not depend on eta: each stored iteration's share of the
+            # normal equations is fixed once it is stored, and remembered; the fit sums them
+            parts = [self._entry_normal(task, state, it) for it in state["data"]]
+            K, zeta, cost = self._solve_normal(task, state, sum(q[0] for q in parts), sum(q[1] for q in parts),
+                                               sum(q[2] for q in parts), sum(q[3] for q in parts))
+            tried[float(state["eta"])] = (float(cost[0]), K[0], zeta[0])
+        elif state["prior"] is None and state["data"]:
             # eta: a bounded 1-D search around the current estimate (profile least squares)
             # the profile residual is not unimodal far from the optimum: a grid first, then
             # parabolic refinement about its best point; once eta is found, the next iterations
             # only refine it (within +-3 %)
+            eta, k = float(state["eta"]), None
             if state.get("eta_found"):
-                grid = np.array([0.97, 1.0, 1.03]) * state["eta"]
+                # first a Newton step on a narrow stencil: with one more iteration of data the
+                # optimum barely moves, and when the step stays inside the stencil it is the answer
+                h = 1e-3 * eta
+                grid = np.array([eta - h, eta, eta + h])
+                c = evaluate(grid)
+                curv = c[2] - 2 * c[1] + c[0]
+                if curv > 0 and abs(h * (c[0] - c[2]) / (2 * curv)) <= 2 * h:
+                    v = eta + h * (c[0] - c[2]) / (2 * curv)
+                    if abs(v - eta) >= 1e-5:
+                        evaluate(np.array([v]))
+                    k = 1
+                else:
+                    grid = np.array([0.97, 1.0, 1.03]) * eta
             else:
-                lo, hi = max(0.2, 0.4 * state["eta"]), min(30.0, 2.5 * state["eta"])
+                lo, hi = max(0.2, 0.4 * eta), min(30.0, 2.5 * eta)
                 grid = np.geomspace(lo, hi, 41)
-            cost = evaluate(np.append(grid, state["eta"]))[:-1]
-            k = int(np.argmin(cost))
-            self._refine(evaluate, float(grid[max(k - 1, 0)]), float(grid[min(k + 1, grid.shape[0] - 1)]), float(grid[k]))
+            if k is None:
+                cost = evaluate(np.append(grid, eta))[:-1]
+                k = int(np.argmin(cost))
+                self._refine(evaluate, float(grid[max(k - 1, 0)]), float(grid[min(k + 1, grid.shape[0] - 1)]), float(grid[k]))
             best_eta = min(tried, key=lambda e: tried[e][0])
             best_cost = tried[best_eta][0]
             # Move eta only when the data say so: a likelihood-ratio test against the current
@@ -773,7 +823,19 @@ class Best:
         K = np.asarray(state["K"])
         zeta = np.asarray(state["zeta"]).reshape(task.dims, nb)
         c = np.linalg.solve(K, zeta)  # zeta = K c, per basis coefficient
-        return x + _gauss_basis(phase, nb) @ c.T
+        return x + self._phase_basis(phase, nb) @ c.T
+
+    def _phase_basis(self, phase: NDArray[np.float64], nb: int) -> NDArray[np.float64]:
+        """:func:`_gauss_basis`, remembered for the few phase grids plans are drawn on."""
+        key = (phase.shape, hash(np.ascontiguousarray(phase).tobytes()), nb)
+        memo = self.__dict__.setdefault("_phase_basis_memo", {})
+        hit = memo.get(key)
+        if hit is None:
+            hit = _gauss_basis(phase, nb)
+            if len(memo) >= 8:
+                memo.pop(next(iter(memo)))
+            memo[key] = hit
+        return hit
 
     # -- the interface -----------------------------------------------------------------------
 

@@ -61,7 +61,7 @@ def _tf_key(phi_key: tuple, n: int) -> tuple[NDArray[np.float64], NDArray[np.flo
     as FIR taps ``taps[m, j, i]`` (coefficient of ``z^-m`` from input ``j`` to state ``i``, after the
     one-step delay of a strictly proper transfer)."""
     phi = np.array(phi_key).reshape(n, n)
-    den = np.poly(phi)  # det(zI - Phi), monic
+    den = np.asarray(np.poly(phi), dtype=np.float64)  # det(zI - Phi), monic
     taps = np.zeros((n, n, n))
     for j in range(n):
         b = np.zeros((n, 1))
