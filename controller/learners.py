@@ -854,10 +854,13 @@ class Best:
         if not ident and task.prescription.active:
             # x_r = x_h^ - K^-1 f_d(x_r)   (Eq. (17)); read on the task's nominal path, f_d does not
             # depend on x_r and one step solves it, otherwise a fixed-point iteration
-            for _ in range(1 if task.nominal_position is not None else 4):
-                v = np.gradient(x, t, axis=0)
-                f = task.desired_force(t, x, v, True)
-                x = xh - f @ Kinv.T
+            if task.nominal_position is not None:
+                x = xh - task.desired_force(t, x, x, True) @ Kinv.T  # (x_r, v_r are not read)
+            else:
+                for _ in range(4):
+                    v = np.gradient(x, t, axis=0)
+                    f = task.desired_force(t, x, v, True)
+                    x = xh - f @ Kinv.T
         params: dict[str, Any] = {"stiffness_n_per_m": K.tolist() if task.dims == 2 else float(K[0, 0])}
         if task.dims == 1:
             params["gain_m_per_n"] = -1.0 / float(K[0, 0])

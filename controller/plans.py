@@ -38,6 +38,23 @@ def _derivatives(t: NDArray[np.float64], x: NDArray[np.float64]):
     return v, a
 
 
+_DERIVATIVES_MEMO: dict[tuple, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+
+
+def _derivatives_memo(t: NDArray[np.float64], x: NDArray[np.float64]):
+    """:func:`_derivatives` of a signal seen before on the same grid (read-only results)."""
+    key = (x.shape, hash(t.tobytes()), hash(np.ascontiguousarray(x).tobytes()))
+    hit = _DERIVATIVES_MEMO.get(key)
+    if hit is None:
+        hit = _derivatives(t, x)
+        for arr in hit:
+            arr.flags.writeable = False
+        if len(_DERIVATIVES_MEMO) >= 16:
+            _DERIVATIVES_MEMO.pop(next(iter(_DERIVATIVES_MEMO)))
+        _DERIVATIVES_MEMO[key] = hit
+    return hit
+
+
 def _smooth_derivatives(t: NDArray[np.float64], x: NDArray[np.float64]):
     dt = float(t[1] - t[0])
     window = max(5, int(round(0.025 / dt)) | 1)
@@ -92,6 +109,12 @@ def _clamped_spline(phase: NDArray[np.float64], xs: NDArray[np.float64], at: NDA
     m = slopes * h
     dy = xs[1:] - xs[:-1]
     coef = np.stack([xs[:-1], m[:-1], 3.0 * dy - 2.0 * m[:-1] - m[1:], m[:-1] + m[1:] - 2.0 * dy])
+    if at.shape == phase.shape and float(np.max(np.abs(at - phase))) <= 1e-12:
+        # sampled at its own knots (an iteration as long as planned, at the plan's rate)
+        ddx = np.empty_like(xs)
+        ddx[:-1] = 2.0 * coef[2]
+        ddx[-1] = 2.0 * coef[2, -1] + 6.0 * coef[3, -1]
+        return xs.copy(), slopes, ddx / (h * h)
     pos = (at - phase[0]) / h
     i = np.clip(pos.astype(np.intp), 0, n - 2)
     s = np.repeat((pos - i)[:, None], xs.shape[1], axis=1)
@@ -111,10 +134,12 @@ def evaluate(plan: dict[str, Any], t: NDArray[np.float64], *, time_scale: float 
     if kind == "ilc_gain":
         xb, vb, _ = evaluate(plan["base"], t, time_scale=time_scale)
         f = desired_force(t, xb, vb)
-        # x_r = mu f_d + x_h^(t, eta_h^)  (ilc Eq. (36))
+        # x_r = mu f_d + x_h^(t, eta_h^)  (ilc Eq. (36)); finite differences are linear, so the
+        # derivatives are those of the base and of f_d (both the same from one trial to the next)
         x = xb + plan["gain"] * f
-        v, a = _derivatives(t, x)
-        return x, v, a
+        dxb, ddxb = _derivatives_memo(t, xb)
+        df, ddf = _derivatives_memo(t, f)
+        return x, dxb + plan["gain"] * df, ddxb + plan["gain"] * ddf
     if kind == "table":
         tt = np.asarray(plan["t"], dtype=float)
         xs = np.asarray(plan["x"], dtype=float)

@@ -59,3 +59,19 @@ def test_uniform_clamped_spline_equals_scipy_cubic_spline() -> None:
         for deriv, got in enumerate(_clamped_spline(phase, xs, at)):
             want = oracle(at, deriv)
             np.testing.assert_allclose(got, want, rtol=0, atol=1e-11 * np.abs(want).max())
+
+
+def test_clamped_spline_read_at_its_own_knots_equals_scipy() -> None:
+    """An iteration as long as planned samples the plan at its knots (up to the rounding of
+    t / T): the shortcut that reads knots, slopes and curvatures off the pieces gives the same."""
+    import scipy.interpolate
+
+    from controller.plans import _clamped_spline
+
+    phase = np.linspace(0.0, 1.0, 1001)
+    xs = np.random.default_rng(4).normal(size=(1001, 2)).cumsum(axis=0) * 1e-3
+    at = np.arange(0.0, 1.0 + 0.5e-3, 1e-3) / 1.0  # the control grid of a 1 s iteration
+    oracle = scipy.interpolate.CubicSpline(phase, xs, axis=0, bc_type="clamped")
+    for deriv, got in enumerate(_clamped_spline(phase, xs, at)):
+        want = oracle(at, deriv)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-11 * np.abs(want).max())
