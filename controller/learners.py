@@ -31,6 +31,7 @@ from controller import plans
 from controller.adam import AdamConfig, AdamState, adam_init, adam_step
 from controller.errors import InputError, UnknownMethodError
 from controller.forces import Prescription
+from controller.memo import remember
 from controller.minjerk import minimum_jerk
 from controller.rls import RLSState, poly_features, poly_gradient, rls_init, rls_update
 
@@ -88,9 +89,7 @@ class Task:
         v_n = np.stack([np.interp(ph, grid, self.nominal_velocity[:, d]) for d in range(self.dims)], axis=1)
         f = self.prescription.evaluate(t, x_n, v_n, self.start, self.goal)
         f.flags.writeable = False
-        if len(self._law_memo) >= 8:
-            self._law_memo.pop(next(iter(self._law_memo)))
-        self._law_memo[key] = f
+        remember(self._law_memo, key, f, 8)
         return f
 
 
@@ -577,9 +576,7 @@ class Best:
         if hit is not None and hit[0] is prior:
             return hit[1]
         value = _prior_table(json.dumps(prior, sort_keys=True), iteration_s)
-        if len(memo) >= 16:
-            memo.pop(next(iter(memo)))
-        memo[(id(prior), iteration_s)] = (prior, value)
+        remember(memo, (id(prior), iteration_s), (prior, value), 16)
         return value
 
     def _priors(self, task: Task, state, phase: NDArray[np.float64], etas: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -622,9 +619,7 @@ class Best:
         WB = B * w[:, None]
         products = (WB, WB.T @ B, WB.T @ f, float(np.sum(w[:, None] * f * f)))
         if isinstance(ph, np.ndarray):  # a list (a resumed state) is converted anew each time
-            if len(memo) >= 64:
-                memo.pop(next(iter(memo)))
-            memo[key] = (ph, products)
+            remember(memo, key, (ph, products), 64)
         return products
 
     def _entry_normal(self, task: Task, state, entry: dict[str, Any]):
@@ -643,9 +638,7 @@ class Best:
         M, b = self._normal(task, state, d, st)
         value = (M, b, fWf, float(w.sum()))
         if isinstance(ph, np.ndarray):
-            if len(memo) >= 64:
-                memo.pop(next(iter(memo)))
-            memo[key] = (ph, (prior, value))
+            remember(memo, key, (ph, (prior, value)), 64)
         return value
 
     def _solve_batch(self, task: Task, state, etas: NDArray[np.float64] | None, st: dict[str, Any]):
@@ -832,9 +825,7 @@ class Best:
         hit = memo.get(key)
         if hit is None:
             hit = _gauss_basis(phase, nb)
-            if len(memo) >= 8:
-                memo.pop(next(iter(memo)))
-            memo[key] = hit
+            remember(memo, key, hit, 8)
         return hit
 
     # -- the interface -----------------------------------------------------------------------

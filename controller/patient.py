@@ -23,6 +23,7 @@ import scipy.interpolate
 from numpy.typing import NDArray
 
 from controller.errors import InputError, ShapeError, UnknownMethodError
+from controller.memo import remember
 from controller.minjerk import minimum_jerk
 from controller.validation import check_trajectory, number
 
@@ -130,9 +131,7 @@ class PatientModel:
         if hit is None:
             hit = self.intended(t, speed_factor)
             hit.flags.writeable = False
-            if len(memo) >= 4:
-                memo.pop(next(iter(memo)))
-            memo[key] = hit
+            remember(memo, key, hit, 4)
         return hit
 
     def realize(self, t: NDArray[np.float64], speed_factor: float, rng: np.random.Generator) -> Realization:

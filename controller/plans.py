@@ -21,11 +21,11 @@ import numpy as np
 import scipy.interpolate
 import scipy.linalg
 import scipy.linalg.lapack
-import scipy.signal
 from numpy.typing import NDArray
 
 from controller import dmp as dmp_mod
 from controller.errors import NumericalError
+from controller.memo import remember
 from controller.minjerk import minimum_jerk_derivatives
 from controller.smoothing import savgol
 
@@ -49,9 +49,7 @@ def _derivatives_memo(t: NDArray[np.float64], x: NDArray[np.float64]):
         hit = _derivatives(t, x)
         for arr in hit:
             arr.flags.writeable = False
-        if len(_DERIVATIVES_MEMO) >= 16:
-            _DERIVATIVES_MEMO.pop(next(iter(_DERIVATIVES_MEMO)))
-        _DERIVATIVES_MEMO[key] = hit
+        remember(_DERIVATIVES_MEMO, key, hit, 16)
     return hit
 
 

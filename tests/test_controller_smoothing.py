@@ -75,3 +75,16 @@ def test_clamped_spline_read_at_its_own_knots_equals_scipy() -> None:
     for deriv, got in enumerate(_clamped_spline(phase, xs, at)):
         want = oracle(at, deriv)
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-11 * np.abs(want).max())
+
+
+def test_a_memo_keeps_its_capacity_and_survives_an_eviction_race() -> None:
+    """controller.memo.remember: oldest out first; an entry another thread evicted is no error."""
+    from controller.memo import remember
+
+    memo: dict = {}
+    for i in range(10):
+        assert remember(memo, i, i * i, 4) == i * i
+    assert list(memo) == [6, 7, 8, 9]
+    memo.clear()
+    remember(memo, "a", 1, 1)  # evicting from an empty memo
+    assert memo == {"a": 1}
