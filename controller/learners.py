@@ -712,12 +712,6 @@ class Best:
         K = kv[:, :, None] if dims == 1 else np.stack([kv[:, [0, 1]], kv[:, [1, 2]]], axis=1)
         return K, theta[:, nk:], resid
 
-    def _solve(self, task: Task, state, eta: float | None = None, data=None):
-        """:meth:`_solve_batch` for one ``eta``: (K, zeta, residual)."""
-        K, zeta, resid = self._solve_batch(task, state, None if eta is None else np.array([eta]),
-                                           data if data is not None else self._stacked(state, state["n_basis"]))
-        return K[0], zeta[0], float(resid[0])
-
     def _refine(self, evaluate, lo: float, hi: float, m: float, xatol: float = 1e-5) -> None:
         """Refine the profile residual's minimum in [lo, hi] from ``m``: parabolic steps through
         ``m - h, m, m + h``, the stencil shrinking to twice the last step (superlinear near a
