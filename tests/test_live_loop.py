@@ -294,3 +294,15 @@ def test_priority_falls_back_when_the_os_refuses(monkeypatch: pytest.MonkeyPatch
     monkeypatch.setattr(os, "setpriority", refuse)
     assert L.set_priority("realtime") == "normal"
     assert L.set_priority("normal") == "normal"
+
+
+def test_a_realtime_loop_process_locks_its_memory(proc: L.LoopProcess) -> None:
+    """Granted SCHED_FIFO, the loop also locks its pages (no page fault mid-movement): the kernel's
+    own count of the process's locked memory says so."""
+    assert proc.priority in ("realtime+mlock", "realtime", "high", "normal")
+    with open(f"/proc/{proc.pid}/status") as f:
+        locked_kb = next(int(line.split()[1]) for line in f if line.startswith("VmLck:"))
+    if proc.priority == "realtime+mlock":
+        assert locked_kb > 10_000  # numpy, scipy and the interpreter: tens of MB
+    else:
+        assert locked_kb == 0
