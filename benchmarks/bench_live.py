@@ -101,9 +101,11 @@ def _canary(priority: str, seconds: float, out: Any) -> None:
     a stall of the control loop is the machine's (a VM whose vCPU the host preempts), not the app's."""
     import gc
 
-    from server.live.loop import set_priority
+    from server.live.loop import lock_memory, set_priority
 
     got = set_priority(priority)
+    if got == "realtime" and lock_memory():  # as the control loop's process does
+        got = "realtime+mlock"
     gc.disable()
     dt, spin = 1e-3, 1e-4
     n = int(seconds / dt)
