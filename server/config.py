@@ -13,6 +13,8 @@ variable                   meaning                                              
 ``PHRI_SECRET_KEY``        signs bearer tokens; generated once into                    generated
                            ``DATA_DIR/secret_key`` when unset
 ``PHRI_TOKEN_TTL_MINUTES`` lifetime of a login token                                   ``480``
+``PHRI_AUTH_CACHE_TTL_S``  how long an account read for a token is reused [s]; changes  ``2``
+                           made through this server apply at once, others within it
 ``PHRI_MIGRATE_ON_START``  apply Alembic migrations when the app starts                ``true``
 ``PHRI_RUNNER_WORKERS``    sessions simulated at the same time                         ``1``
 ``PHRI_RUNNER_PROCESSES``  simulate in worker processes (false: in a server thread)    ``true``
@@ -50,6 +52,13 @@ class Settings(BaseSettings):
         default=None, description="Key that signs bearer tokens; generated into data_dir when unset."
     )
     token_ttl_minutes: int = Field(default=480, ge=1, le=7 * 24 * 60, description="Login token lifetime.")
+    auth_cache_ttl_s: float = Field(
+        default=2.0,
+        ge=0.0,
+        le=60.0,
+        description="How long the account behind a token is reused without a query [s]; 0: never. "
+        "Changes through this server's API apply at once; changes by another process within this time.",
+    )
     migrate_on_start: bool = Field(default=True, description="Apply migrations to head at start-up.")
     runner_workers: int = Field(default=1, ge=1, le=16, description="Sessions simulated concurrently.")
     runner_processes: bool = Field(

@@ -6,11 +6,12 @@ of these with ``app.dependency_overrides``.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import AsyncIterator
 from typing import TYPE_CHECKING, Annotated
 
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from server.config import Settings
 
@@ -33,11 +34,22 @@ async def get_database(request: Request) -> Database:
     return request.app.state.db
 
 
-def get_db(request: Request) -> Iterator[Session]:
-    """One ORM session per request; requests that may write get a writing transaction."""
+async def get_db(request: Request) -> AsyncIterator[Session]:
+    """One ORM session per request; requests that may write get a writing transaction.
+
+    Making the session does no I/O (it takes a connection at its first statement, in the
+    endpoint's worker thread), so it is made here on the event loop; closing it returns the
+    connection with a rollback, which is I/O, so that runs in a worker thread.
+    """
     db: Database = request.app.state.db
-    with db.session(write=request.method not in _READ_METHODS) as session:
+    session = db.session(write=request.method not in _READ_METHODS)
+    try:
         yield session
+    finally:
+        if session.get_transaction() is None:
+            session.close()  # never used: nothing to give back
+        else:
+            await run_in_threadpool(session.close)
 
 
 async def get_runner(request: Request) -> SessionRunner:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 from typing import Annotated, Literal
 
@@ -31,7 +32,9 @@ class Unhealthy(Schema):
     backend: str
 
 
+@functools.cache
 def package_version() -> str:
+    """The installed package's version (read once: parsing its metadata took ~1 ms per request)."""
     from importlib.metadata import PackageNotFoundError, version
 
     try:

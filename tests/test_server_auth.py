@@ -230,3 +230,70 @@ def test_secret_key_is_generated_once_and_kept(tmp_path) -> None:
     assert len(key) >= 32 and key == Settings(data_dir=tmp_path).resolved_secret_key()
     assert (tmp_path / "secret_key").stat().st_mode & 0o777 == 0o600
     assert Settings(data_dir=tmp_path, secret_key="explicit").resolved_secret_key() == b"explicit"
+
+
+def test_user_cache_expires_ignores_raced_lookups_and_invalidates() -> None:
+    """The oracle is a fake clock: an entry lives exactly ``ttl_s``; a lookup that started before
+    an invalidation is not stored."""
+    from server.auth.cache import UserCache
+    from server.auth.models import User
+
+    now = [100.0]
+    cache = UserCache(2.0, clock=lambda: now[0])
+    user = User(id=7, username="kim", role="therapist", is_active=True, token_version=0)
+    cache.put(user, cache.generation)
+    assert cache.get(7) is user
+    now[0] += 1.999
+    assert cache.get(7) is user
+    now[0] += 0.001
+    assert cache.get(7) is None  # expired
+    stale = cache.generation
+    cache.invalidate(7)  # a change committed while that lookup was in flight
+    cache.put(user, stale)
+    assert cache.get(7) is None
+    cache.put(user, cache.generation)
+    cache.invalidate()
+    assert cache.get(7) is None
+    off = UserCache(0.0)
+    off.put(user, off.generation)
+    assert off.get(7) is None
+
+
+def test_account_changed_outside_the_api_is_seen_within_the_cache_ttl(api) -> None:
+    """Another process disables the account straight in the database: its open token keeps working
+    at most ``auth_cache_ttl_s``; a fresh login after a password reset elsewhere is never refused."""
+    from sqlalchemy import update
+
+    from server.auth.cache import UserCache
+    from server.auth.models import User
+
+    now = [0.0]
+    api.app.state.user_cache = UserCache(api.app.state.settings.auth_cache_ttl_s, clock=lambda: now[0])
+    user, h = api.therapist("gus")
+    assert api.client.get("/api/v1/auth/me", headers=h).status_code == 200  # cached now
+    with api.app.state.db.transaction() as s:
+        s.execute(update(User).where(User.id == user["id"]).values(is_active=False))
+    assert api.client.get("/api/v1/auth/me", headers=h).status_code == 200  # within the TTL
+    now[0] += api.app.state.settings.auth_cache_ttl_s
+    assert_error(api.client.get("/api/v1/auth/me", headers=h), 401)
+
+    user, h = api.therapist("hal")
+    assert api.client.get("/api/v1/auth/me", headers=h).status_code == 200  # cached: version 0
+    with api.app.state.db.transaction() as s:  # a reset elsewhere, then a login with version 1
+        s.execute(update(User).where(User.id == user["id"]).values(token_version=1))
+    fresh, _ = tokens.issue(api.app.state.secret_key, user["id"], 1, ttl_s=600)
+    r = api.client.get("/api/v1/auth/me", headers={"Authorization": f"Bearer {fresh}"})
+    assert r.status_code == 200 and r.json()["username"] == "hal"
+    assert_error(api.client.get("/api/v1/auth/me", headers=h), 401)  # the old token: refused at once
+
+
+def test_role_change_through_the_api_applies_at_the_next_request(api) -> None:
+    admin2 = api.bootstrap_admin("admin3")
+    me = api.client.get("/api/v1/auth/me", headers=admin2).json()
+    assert api.client.get("/api/v1/users", headers=admin2).status_code == 200  # cached as admin
+    r = api.client.patch(f"/api/v1/users/{me['id']}", json={"display_name": "Ada"}, headers=api.admin)
+    assert r.status_code == 200
+    assert api.client.get("/api/v1/auth/me", headers=admin2).json()["display_name"] == "Ada"
+    r = api.client.patch(f"/api/v1/users/{me['id']}", json={"role": "therapist"}, headers=api.admin)
+    assert r.status_code == 200
+    assert_error(api.client.get("/api/v1/users", headers=admin2), 401)  # its token ended with the role

@@ -52,5 +52,11 @@ def get_user(user_id: int, db: DbDep, admin: AdminUser) -> UserRead:
 
 
 @router.patch("/users/{user_id}", response_model=UserRead, summary="Change an account (admin)")
-def update_user(user_id: int, body: UserUpdate, db: DbDep, admin: AdminUser, hasher: HasherDep) -> UserRead:
-    return UserRead.model_validate(service.update_user(db, hasher, admin, user_id, body))
+def update_user(
+    user_id: int, body: UserUpdate, request: Request, db: DbDep, admin: AdminUser, hasher: HasherDep
+) -> UserRead:
+    try:
+        return UserRead.model_validate(service.update_user(db, hasher, admin, user_id, body))
+    finally:
+        # Committed or not, the account's next request reads it from the database again.
+        request.app.state.user_cache.invalidate(user_id)

@@ -26,7 +26,7 @@ from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import Field
 from starlette.concurrency import run_in_threadpool
 
-from server.auth.dependencies import AdminUser, CurrentUser, bearer, get_current_user
+from server.auth.dependencies import AdminUser, CurrentUser, bearer, user_from_token
 from server.deps import DbDep
 from server.errors import NotFound, ServiceUnavailable, Unauthorized
 from server.patients.dependencies import PatientDep
@@ -100,8 +100,8 @@ def stream_grant(
     if getattr(request.app.state, "live", None) is None:
         raise ServiceUnavailable("the live domain is not running")
     db = request.app.state.db
+    user = user_from_token(request, credentials)
     with db.session(write=False) as s:
-        user = get_current_user(request, s, credentials)
         service.get_session(s, user, session_id)
     assert credentials is not None
     try:
