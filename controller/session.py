@@ -121,10 +121,18 @@ class SessionRun:
             def desired_on(tt, xx, vv):
                 return task.desired_force(tt, xx, vv, plan.prescribed)
 
+            table = None
+            if task.nominal_position is not None:
+                # read on the nominal path, the law is a function of the movement's time alone:
+                # tabulated at four phases per control tick, the tracker interpolates it
+                T = float(plan.plan["duration_s"])
+                ph_tab = np.linspace(0.0, 1.0, 4 * int(round(T * sc.robot.control_hz)) + 1)
+                zeros = np.zeros((ph_tab.shape[0], task.dims))
+                table = (ph_tab, np.asarray(desired_on(ph_tab * T, zeros, zeros)))
             x_r, v_r, a_r, _f, _ = tracked_reference(
                 sc.robot, np.asarray(plan.plan["phase"]), np.asarray(plan.plan["x"]), np.asarray(plan.plan["x_h"]),
                 np.asarray(plan.plan["stiffness"]), plan.plan["duration_s"], desired_on, t, real.x_h,
-                real.f_tremor, real.noise, sc.patient.stiffness, real.x_h[0],
+                real.f_tremor, real.noise, sc.patient.stiffness, real.x_h[0], force_of_phase=table,
             )
         else:
             key = (plans.plan_key(plan.plan), plan.prescribed, t.shape[0], float(t[-1]))

@@ -44,6 +44,50 @@ class TrackingConfig:
     eps_frac: float = 0.1  # slope regulariser, a fraction of the path's peak slope
 
 
+def _lerp_table(grid: NDArray[np.float64], table: NDArray[np.float64]):
+    """``lookup(ph) -> rows``: ``table`` (n_p, k) interpolated linearly at phases ``ph`` (clipped to
+    the grid), every column at once — by index arithmetic on a uniform grid, else ``np.interp``."""
+    n_p = grid.shape[0]
+    h = (grid[-1] - grid[0]) / (n_p - 1)
+    if n_p >= 2 and float(np.max(np.abs(np.diff(grid) - h))) <= 1e-9 * h:
+        g0, last = float(grid[0]), n_p - 2
+        lower, upper = table[:-1], table[1:]
+
+        def lookup(ph: NDArray[np.float64]) -> NDArray[np.float64]:
+            pos = (ph - g0) / h
+            i = np.clip(pos.astype(np.intp), 0, last)
+            w = np.clip(pos - i, 0.0, 1.0)[:, None]
+            return np.take(lower, i, axis=0) * (1.0 - w) + np.take(upper, i, axis=0) * w
+
+        return lookup
+
+    def lookup_any(ph: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.stack([np.interp(ph, grid, table[:, j]) for j in range(table.shape[1])], axis=1)
+
+    return lookup_any
+
+
+def _block_maps(phi: NDArray[np.float64], g1: NDArray[np.float64], g2: NDArray[np.float64], length: int, d: int):
+    """The FOH recursion over one block of ``length`` steps as affine maps of its start state
+    ``s_0`` and its ``length + 1`` inputs ``u`` (flattened): the end state, and the mean handle
+    position over the block's ``length + 1`` samples (what the phase detector averages).
+
+    ``s_{i+1} = Phi s_i + (G1 - G2) u_i + G2 u_{i+1}``; returns ``(A, G, Ms, Mu)`` with
+    ``s_L = A s_0 + G u`` and ``mean_j x_j = Ms s_0 + Mu u``."""
+    ns = phi.shape[0]
+    a_s = np.eye(ns)  # d s_j / d s_0
+    a_u = np.zeros((ns, (length + 1) * d))  # d s_j / d u
+    sum_s, sum_u = a_s.copy(), a_u.copy()
+    for i in range(length):
+        step_u = phi @ a_u
+        step_u[:, i * d : (i + 1) * d] += g1 - g2
+        step_u[:, (i + 1) * d : (i + 2) * d] += g2
+        a_s, a_u = phi @ a_s, step_u
+        sum_s += a_s
+        sum_u += a_u
+    return a_s, a_u, sum_s[:d] / (length + 1), sum_u[:d] / (length + 1)
+
+
 def tracked_reference(
     robot: RobotParams,
     phase_grid: NDArray[np.float64],
@@ -59,6 +103,8 @@ def tracked_reference(
     stiffness_true: NDArray[np.float64],
     x0: NDArray[np.float64],
     cfg: TrackingConfig = TrackingConfig(),
+    *,
+    force_of_phase: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ):
     """Run the phase-tracked iteration block by block; return the reference it produced.
 
@@ -69,10 +115,17 @@ def tracked_reference(
         duration_s : the nominal movement time T [s]; desired_force(t_mov, x_r, v_r) -> (n, d) [N].
     t, x_h, f_tremor, noise : the patient's movement on the control grid (hidden from the tracker
         except through the simulated sensor); stiffness_true : the simulated arm; x0 : (d,) [m].
+    force_of_phase : optional ``(phases, f_d)`` — when the law depends on the movement's time
+        alone (read on the task's nominal path), f_d tabulated finely on phases, interpolated
+        instead of calling ``desired_force`` every block.
 
     Returns
     -------
     x_r, v_r, a_r, f_d : (n_steps, d) arrays, and the phase estimate ``phi`` (n_steps,).
+
+    Each block of ``cfg.block`` ticks is advanced by precomputed affine maps of the exact FOH
+    recursion (its end state and the block's mean handle position), not tick by tick: the same
+    numbers, without a Python loop per tick.
     """
     n, d = x_h.shape
     dt = robot.dt
@@ -85,9 +138,35 @@ def tracked_reference(
     kp, ki = 2.0 * w_n, w_n**2
     sys = discretize(*_closed_loop(robot.kd, robot.cd, stiffness_true, robot.mass_kg), dt)
     m = robot.mass_kg
+    ref_rows = _lerp_table(phase_grid, np.concatenate([x_ref, dxr, ddxr], axis=1))
+    int_table = np.concatenate([dxh, x_int], axis=1)
+    int_rows = _lerp_table(phase_grid, int_table)
+    w_lo, w_hi = 0.4 / duration_s, 2.5 / duration_s  # the rate's bounds [1/s]
 
-    def interp(ph, arr):
-        return np.stack([np.interp(ph, phase_grid, arr[:, j]) for j in range(d)], axis=1)
+    n_p = phase_grid.shape[0]
+    h_p = (float(phase_grid[-1]) - float(phase_grid[0])) / (n_p - 1)
+    uniform = n_p >= 2 and float(np.max(np.abs(np.diff(phase_grid) - h_p))) <= 1e-9 * h_p
+
+    def int_at(ph: float) -> NDArray[np.float64]:
+        """One row of the intended path's table at one phase (scalar arithmetic on a uniform grid)."""
+        if not uniform:
+            return int_rows(np.array([ph]))[0]
+        pos = (ph - float(phase_grid[0])) / h_p
+        i = min(max(int(pos), 0), n_p - 2)
+        w = min(max(pos - i, 0.0), 1.0)
+        return int_table[i] * (1.0 - w) + int_table[i + 1] * w
+
+    law_rows = _lerp_table(*force_of_phase) if force_of_phase is not None else None
+    ph_lo, ph_hi = float(phase_grid[0]), float(phase_grid[-1])
+    # the patient's side of each sample, u's part that does not depend on the reference
+    u_patient = (x_h @ stiffness_true.T + f_tremor) / m
+    # block k covers samples [k0, k1] (its first is the last of the one before): their means by cumsum
+    bounds = list(range(0, n - 1, cfg.block)) + [n - 1]
+    if len(bounds) < 2:
+        bounds = [0, 0]
+    sensed = x_h @ stiffness_true.T + f_tremor + noise  # f_meas = -(x - x_h) K^T + tremor + noise = sensed - x K^T
+    csum = np.concatenate([np.zeros((1, d)), np.cumsum(sensed, axis=0)])
+    maps: dict[int, tuple] = {}
 
     phi_all = np.empty(n)
     x_r = np.empty((n, d))
@@ -97,45 +176,41 @@ def tracked_reference(
     u = np.empty((n, d))
     phi, omega = 0.0, 1.0 / duration_s
     s = np.concatenate([np.asarray(x0, dtype=float), np.zeros(d)])
-    k0 = 0
-    first = True
-    while k0 < n - 1 or first:
-        lo = k0 if first else k0 + 1  # the sample k0 already has its input from the last block
-        k1 = min(n - 1, k0 + cfg.block)
+    for b in range(len(bounds) - 1):
+        k0, k1 = bounds[b], bounds[b + 1]
+        lo = k0 if b == 0 else k0 + 1  # the sample k0 already has its input from the last block
         ticks = np.arange(lo, k1 + 1)
-        ph = np.clip(phi + omega * dt * (ticks - k0), phase_grid[0], phase_grid[-1])
-        moving = (ph < phase_grid[-1])[:, None]
-        xr = interp(ph, x_ref)
-        vr = interp(ph, dxr) * omega * moving
-        ar = interp(ph, ddxr) * omega**2 * moving
-        fd = desired_force(ph * duration_s, xr, vr)
-        phi_all[ticks], x_r[ticks], v_r[ticks], a_r[ticks], f_d[ticks] = ph, xr, vr, ar, fd
+        ph = np.clip(phi + omega * dt * (ticks - k0), ph_lo, ph_hi)
+        rows = ref_rows(ph)
+        moving = (ph < ph_hi)[:, None]
+        xr = rows[:, :d]
+        vr = rows[:, d : 2 * d] * (omega * moving)
+        ar = rows[:, 2 * d :] * (omega**2 * moving)
+        fd = law_rows(ph) if law_rows is not None else desired_force(ph * duration_s, xr, vr)
+        phi_all[lo : k1 + 1], x_r[lo : k1 + 1], v_r[lo : k1 + 1], a_r[lo : k1 + 1], f_d[lo : k1 + 1] = ph, xr, vr, ar, fd
         # u = x_r'' + c_d x_r' + k_d x_r + (K x_h + f_tremor - f_d)/m
-        u[ticks] = ar + robot.cd * vr + robot.kd * xr + (x_h[ticks] @ stiffness_true.T + f_tremor[ticks] - fd) / m
-        first = False
-        if k1 == k0:
+        u[lo : k1 + 1] = ar + robot.cd * vr + robot.kd * xr + u_patient[lo : k1 + 1] - fd / m
+        length = k1 - k0
+        if length == 0:
             break
-        # a block of ten ticks: the plain recursion beats setting up IIR filters
-        ub = u[k0 : k1 + 1]
-        drive = ub[:-1] @ sys.g1.T + (ub[1:] - ub[:-1]) @ sys.g2.T
-        states = np.empty((ub.shape[0], s.shape[0]))
-        states[0] = s
-        for i in range(drive.shape[0]):
-            s = sys.phi @ s + drive[i]
-            states[i + 1] = s
-        x = states[:, :d]
-        f_meas = -(x - x_h[k0 : k1 + 1]) @ stiffness_true.T + f_tremor[k0 : k1 + 1] + noise[k0 : k1 + 1]
-        xh_meas = np.mean(x + f_meas @ kinv.T, axis=0)  # x~_h = x + K^-1 f_h
+        if length not in maps:
+            maps[length] = _block_maps(sys.phi, sys.g1, sys.g2, length, d)
+        A, G, Ms, Mu = maps[length]
+        ub = u[k0 : k1 + 1].ravel()
+        x_mean = Ms @ s + Mu @ ub
+        s = A @ s + G @ ub
+        f_mean = (csum[k1 + 1] - csum[k0]) / (length + 1) - x_mean @ stiffness_true.T
+        xh_meas = x_mean + f_mean @ kinv.T  # x~_h = x + K^-1 f_h, averaged over the block
         ph_mid = float(np.mean(phi_all[k0 : k1 + 1]))
-        slope = interp(np.array([ph_mid]), dxh)[0]
-        delta = float(slope @ (xh_meas - interp(np.array([ph_mid]), x_int)[0])) / (float(slope @ slope) + eps)
-        tb = dt * (k1 - k0)
+        at = int_at(ph_mid)
+        slope, x_at = at[:d], at[d:]
+        delta = float(slope @ (xh_meas - x_at)) / (float(slope @ slope) + eps)
+        tb = dt * length
         # the phase never runs backwards, nor faster than 2.5x the plan: a patient's tempo within a
         # movement is bounded, and a bad force reading (a wrong stiffness, a push) cannot send
         # the reference back to the start
-        rate = float(np.clip(omega + kp * delta, 0.4 / duration_s, 2.5 / duration_s))
+        rate = min(max(omega + kp * delta, w_lo), w_hi)
         phi = phi + rate * tb
-        omega = float(np.clip(omega + ki * delta * tb, 0.4 / duration_s, 2.5 / duration_s))
-        phi = float(np.clip(phi, phase_grid[0], phase_grid[-1]))
-        k0 = k1
+        omega = min(max(omega + ki * delta * tb, w_lo), w_hi)
+        phi = min(max(phi, ph_lo), ph_hi)
     return x_r, v_r, a_r, f_d, phi_all
