@@ -42,7 +42,7 @@ def _median_time(fn: Callable[[], Any], repeats: int) -> float:
 
 
 def _sessions() -> list[tuple[str, str, dict[str, Any]]]:
-    """(label, method, scenario): 1-D ilc case 2 and dmp case a, 2-D dmp case c."""
+    """(label, method, scenario): 1-D ilc case 2 and dmp case a, 2-D dmp case c; best with a changing tempo."""
     from controller.reproduce import DMP_METHODS, ILC_METHODS, dmp_scenario, ilc_scenario
 
     out = []
@@ -52,6 +52,9 @@ def _sessions() -> list[tuple[str, str, dict[str, Any]]]:
         out.append(("1-D dmp case a (10 s iterations)", m, dmp_scenario("a", m)))
     for m in DMP_METHODS:
         out.append(("2-D dmp case c (10 s iterations)", m, dmp_scenario("c", m)))
+    # the product's learner when the patient's tempo changes (its phase tracker runs at 100 Hz)
+    out.append(("1-D ilc case 2, tempo +-20 %", "best", ilc_scenario("case2", "best", speed_variation=0.2)))
+    out.append(("2-D dmp case c, tempo +-20 %", "best", dmp_scenario("c", "best", speed_variation=0.2)))
     return out
 
 
