@@ -46,6 +46,11 @@ services:
       - "${PHRI_PUBLISH_ADDRESS:-127.0.0.1}:8080:8080"
     volumes:
       - appdata:/data
+    # The 1 kHz control loop asks for SCHED_FIFO and locks its memory (mlockall); the app runs as
+    # an unprivileged user, for whom these limits are what allows it (docs/deploy.md, "Live sessions").
+    ulimits:
+      rtprio: 20
+      memlock: -1
     healthcheck:
       test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/v1/health', timeout=3)"]
       interval: 10s
