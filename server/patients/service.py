@@ -64,10 +64,11 @@ def visible_patients(user: User) -> Select[Any]:
 
 def get_patient(db: Session, user: User, patient_id: int) -> Patient:
     """The patient, or 404 if it does not exist or ``user`` may not see it."""
-    patient = db.get(Patient, patient_id)
+    if user.role == "admin":
+        patient = db.get(Patient, patient_id)
+    else:  # one query: the row only if the therapist may see it
+        patient = db.scalar(select(Patient).where(Patient.id == patient_id, can_see(user, Patient.id)))
     if patient is None:
-        raise NotFound(f"no patient {patient_id}")
-    if user.role != "admin" and not db.scalar(select(can_see(user, patient_id))):
         raise NotFound(f"no patient {patient_id}")
     return patient
 

@@ -131,10 +131,15 @@ def create(db: Session, user: User, data: SessionCreate) -> TherapySession:
 
 
 def get_session(db: Session, user: User, session_id: int) -> TherapySession:
-    sess = db.get(TherapySession, session_id)
+    if user.role == "admin":
+        sess = db.get(TherapySession, session_id)
+    else:  # one query: the row only if the therapist may see its patient
+        sess = db.scalar(
+            select(TherapySession).where(
+                TherapySession.id == session_id, patients.can_see(user, TherapySession.patient_id)
+            )
+        )
     if sess is None:
-        raise NotFound(f"no session {session_id}")
-    if user.role != "admin" and not db.scalar(select(patients.can_see(user, sess.patient_id))):
         raise NotFound(f"no session {session_id}")
     return sess
 
