@@ -38,7 +38,7 @@ def _derivatives(t: NDArray[np.float64], x: NDArray[np.float64]):
     return v, a
 
 
-_DERIVATIVES_MEMO: dict[tuple, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+_DERIVATIVES_MEMO: dict[tuple, tuple] = {}
 
 
 def _derivatives_memo(t: NDArray[np.float64], x: NDArray[np.float64]):
@@ -147,8 +147,14 @@ def evaluate(plan: dict[str, Any], t: NDArray[np.float64], *, time_scale: float 
         v, a = _smooth_derivatives(t, x)
         return x, v, a
     if kind == "minimum_jerk":
-        x, v, a = minimum_jerk_derivatives(t, plan["start"], plan["goal"], plan["duration_s"] * time_scale)
-        return x, v, a
+        key = ("minimum_jerk", plan_key(plan), float(time_scale), t.shape, hash(t.tobytes()))
+        hit = _DERIVATIVES_MEMO.get(key)
+        if hit is None:  # (ilc step 2 plans on the same base every iteration)
+            hit = minimum_jerk_derivatives(t, plan["start"], plan["goal"], plan["duration_s"] * time_scale)
+            for arr in hit:
+                arr.flags.writeable = False
+            remember(_DERIVATIVES_MEMO, key, hit, 16)
+        return hit
     if kind == "dmp":
         model = dmp_mod.DMPModel.from_dict(plan["model"])
         return dmp_mod.rollout_states(model, t, tau=model.tau * time_scale)
