@@ -143,6 +143,12 @@ def make_engine(url: str, *, sqlite_foreign_keys: bool = True, **kwargs: Any) ->
     """
     u = make_url(url)
     kwargs.setdefault("json_serializer", json_serializer)
+    if "poolclass" not in kwargs:
+        # Requests run on up to 40 worker threads, and the session runner writes beside them: with
+        # the default 5 connections kept, bursts opened and closed connections all the time (each a
+        # new PostgreSQL backend process).
+        kwargs.setdefault("pool_size", 10)
+        kwargs.setdefault("max_overflow", 20)
     if u.get_backend_name() != "sqlite":
         kwargs.setdefault("pool_pre_ping", True)
         if u.get_backend_name() == "postgresql":
@@ -156,9 +162,6 @@ def make_engine(url: str, *, sqlite_foreign_keys: bool = True, **kwargs: Any) ->
     connect_args = kwargs.pop("connect_args", {})
     connect_args.setdefault("check_same_thread", False)
     connect_args.setdefault("timeout", SQLITE_BUSY_TIMEOUT_MS / 1000)
-    if "poolclass" not in kwargs:
-        kwargs.setdefault("pool_size", 10)
-        kwargs.setdefault("max_overflow", 20)
     engine = create_engine(u, connect_args=connect_args, **kwargs)
 
     @event.listens_for(engine, "connect")

@@ -15,6 +15,7 @@ and its pacers use, so pacing strategies work unchanged on either.
 
 from __future__ import annotations
 
+import gc
 import logging
 import multiprocessing
 import os
@@ -36,6 +37,7 @@ def _init_worker(nice: int) -> None:
         except OSError:
             pass
     _warm_up()
+    gc.freeze()  # the imported core stays: full collections look only at what iterations allocate
 
 
 def _warm_up() -> None:
