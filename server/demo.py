@@ -22,10 +22,12 @@ DEMO_PATIENTS: tuple[dict[str, Any], ...] = (
             "birth_year": 1958,
             "affected_side": "left",
             "dims": 1,
-            "notes": "ilc-prescribed-force §IV: k_h = 100 N/m, minimum-jerk reach of 0.3 m in 1 s.",
+            "notes": "ilc-prescribed-force §IV: k_h = 100 N/m, a minimum-jerk reach in 1 s — 0.25 m here, "
+                     "not the paper's 0.3 m: the 5 N assist at the end of the reach puts the handle 5 cm ahead "
+                     "of the hand, which must still be on the 342 mm plate.",
             "virtual_patient": {
                 "stiffness_n_per_m": 100.0,
-                "motion": {"kind": "minimum_jerk", "start_m": [0.0], "goal_m": [0.3], "duration_s": 1.0},
+                "motion": {"kind": "minimum_jerk", "start_m": [0.02], "goal_m": [0.27], "duration_s": 1.0},
                 "sensor_noise_n": 0.5,
             },
         },
