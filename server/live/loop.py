@@ -280,6 +280,23 @@ def lock_memory() -> bool:
         return False
 
 
+def warm_up(buf_size: int, spin_s: float, ring_rows: int, ticks: int = 100) -> None:
+    """Pace a short throwaway iteration on a scratch buffer before the first real one.
+
+    A fresh process runs every code path of a tick for the first time on the first tick (numpy's
+    dispatch, the stepper's and the snapshot's first calls, the first pages of their memory):
+    measured, the first tick of the first iteration started 24 ms late and the schedule took 25
+    ticks to catch up. Warmed, the first real tick is like any other."""
+    from controller.hman import IterationInputs, IterationStepper, RobotParams
+
+    t = np.arange(ticks) * 1e-3
+    x = np.full((ticks, 1), 0.1)
+    z = np.zeros((ticks, 1))
+    inputs = IterationInputs(t, x, z, z, z, x, z, z, np.array([[100.0]]))
+    run_paced(IterationStepper(RobotParams(), inputs, x[0]), np.zeros(buf_size), -1,
+              spin_s=spin_s, ring_rows=ring_rows)
+
+
 def _child_main(
     conn: Any, raw: Any, spin_s: float, max_lag_s: float, ring_rows: int, priority: str = "normal"
 ) -> None:
@@ -288,6 +305,7 @@ def _child_main(
     got = set_priority(priority)
     if got == "realtime" and lock_memory():
         got = "realtime+mlock"
+    warm_up(buf.shape[0], spin_s, ring_rows)
     conn.send(("ready", os.getpid(), got))
     while True:
         try:
