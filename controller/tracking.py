@@ -50,14 +50,13 @@ def _lerp_table(grid: NDArray[np.float64], table: NDArray[np.float64]):
     n_p = grid.shape[0]
     h = (grid[-1] - grid[0]) / (n_p - 1)
     if n_p >= 2 and float(np.max(np.abs(np.diff(grid) - h))) <= 1e-9 * h:
-        g0, last = float(grid[0]), n_p - 2
-        lower, upper = table[:-1], table[1:]
+        g0, last, inv_h = float(grid[0]), n_p - 2, 1.0 / h
+        lower, step = table[:-1], table[1:] - table[:-1]
 
         def lookup(ph: NDArray[np.float64]) -> NDArray[np.float64]:
-            pos = (ph - g0) / h
-            i = np.clip(pos.astype(np.intp), 0, last)
-            w = np.clip(pos - i, 0.0, 1.0)[:, None]
-            return np.take(lower, i, axis=0) * (1.0 - w) + np.take(upper, i, axis=0) * w
+            pos = np.minimum(np.maximum((ph - g0) * inv_h, 0.0), last + 1.0)  # (ufuncs: np.clip costs more)
+            i = np.minimum(pos.astype(np.intp), last)
+            return np.take(lower, i, axis=0) + (pos - i)[:, None] * np.take(step, i, axis=0)
 
         return lookup
 
@@ -138,79 +137,129 @@ def tracked_reference(
     kp, ki = 2.0 * w_n, w_n**2
     sys = discretize(*_closed_loop(robot.kd, robot.cd, stiffness_true, robot.mass_kg), dt)
     m = robot.mass_kg
-    ref_rows = _lerp_table(phase_grid, np.concatenate([x_ref, dxr, ddxr], axis=1))
-    int_table = np.concatenate([dxh, x_int], axis=1)
-    int_rows = _lerp_table(phase_grid, int_table)
+    ph_lo, ph_hi = float(phase_grid[0]), float(phase_grid[-1])
     w_lo, w_hi = 0.4 / duration_s, 2.5 / duration_s  # the rate's bounds [1/s]
 
-    n_p = phase_grid.shape[0]
-    h_p = (float(phase_grid[-1]) - float(phase_grid[0])) / (n_p - 1)
-    uniform = n_p >= 2 and float(np.max(np.abs(np.diff(phase_grid) - h_p))) <= 1e-9 * h_p
+    # What a tick needs, as one table over phase: the reference, its two phase derivatives and (when
+    # tabulated) the law. A law table on a refinement of the phase grid carries the reference
+    # resampled onto it — linear interpolation of a piecewise-linear function on a grid holding all
+    # its knots is the same function — so a single lookup serves both.
+    ref = np.concatenate([x_ref, dxr, ddxr], axis=1)
+    law_lookup = None
+    if force_of_phase is not None and _refines(np.asarray(force_of_phase[0], dtype=float), phase_grid):
+        grid = np.asarray(force_of_phase[0], dtype=float)
+        table = np.concatenate([_lerp_table(phase_grid, ref)(grid), np.asarray(force_of_phase[1], dtype=float)], axis=1)
+    else:
+        grid, table = phase_grid, ref
+        if force_of_phase is not None:
+            law_lookup = _lerp_table(*force_of_phase)
+    tabulated_law = table.shape[1] == 4 * d
+    rows_at = _lerp_table(grid, table)
+    # u = x_r'' + c_d x_r' + k_d x_r + (K x_h + f_tremor - f_d)/m: the reference's part is
+    # rows @ W(omega), with x_r' = x_ref' omega and x_r'' = x_ref'' omega^2 (and -f_d/m from the table)
+    eye = np.eye(d)
 
-    def int_at(ph: float) -> NDArray[np.float64]:
-        """One row of the intended path's table at one phase (scalar arithmetic on a uniform grid)."""
-        if not uniform:
-            return int_rows(np.array([ph]))[0]
-        pos = (ph - float(phase_grid[0])) / h_p
-        i = min(max(int(pos), 0), n_p - 2)
-        w = min(max(pos - i, 0.0), 1.0)
-        return int_table[i] * (1.0 - w) + int_table[i + 1] * w
+    k_w = np.zeros((table.shape[1], d))  # rows @ W: the position and law columns, fixed ...
+    k_w[:d] = robot.kd * eye
+    if tabulated_law:
+        k_w[3 * d :] = -eye / m
+    v_w, a_w = np.zeros_like(k_w), np.zeros_like(k_w)  # ... and the derivatives', scaled by omega
+    v_w[d : 2 * d] = robot.cd * eye
+    a_w[2 * d : 3 * d] = eye
 
-    law_rows = _lerp_table(*force_of_phase) if force_of_phase is not None else None
-    ph_lo, ph_hi = float(phase_grid[0]), float(phase_grid[-1])
-    # the patient's side of each sample, u's part that does not depend on the reference
+    def weights(omega: float, moving: bool) -> NDArray[np.float64]:
+        return k_w + (omega * v_w + (omega * omega) * a_w) if moving else k_w
+
     u_patient = (x_h @ stiffness_true.T + f_tremor) / m
-    # block k covers samples [k0, k1] (its first is the last of the one before): their means by cumsum
+    # the phase detector's input, x~_h = x + K^-1 f_h with f_h = (K x_h + tremor + noise) - K x:
+    # averaged over a block, (I - K^-1 K) mean(x) + mean(K^-1 (K x_h + tremor + noise)), the latter by cumsum
+    through = eye - kinv @ stiffness_true
+    sensed = (x_h @ stiffness_true.T + f_tremor + noise) @ kinv.T
+    csum = np.concatenate([np.zeros((1, d)), np.cumsum(sensed, axis=0)])
+    n_p = phase_grid.shape[0]
+    h_p = (ph_hi - ph_lo) / (n_p - 1)
+    uniform = _refines(phase_grid, phase_grid)
+    int_table = np.concatenate([dxh, x_int], axis=1)
+    int_rows = _lerp_table(phase_grid, int_table)
+    steps = np.arange(cfg.block + 1) * dt
+    maps: dict[int, tuple] = {}
+
     bounds = list(range(0, n - 1, cfg.block)) + [n - 1]
     if len(bounds) < 2:
         bounds = [0, 0]
-    sensed = x_h @ stiffness_true.T + f_tremor + noise  # f_meas = -(x - x_h) K^T + tremor + noise = sensed - x K^T
-    csum = np.concatenate([np.zeros((1, d)), np.cumsum(sensed, axis=0)])
-    maps: dict[int, tuple] = {}
-
     phi_all = np.empty(n)
-    x_r = np.empty((n, d))
-    v_r = np.empty((n, d))
-    a_r = np.empty((n, d))
-    f_d = np.empty((n, d))
+    omega_all = np.empty(n)
+    f_law = np.empty((n, d)) if not tabulated_law else None
     u = np.empty((n, d))
     phi, omega = 0.0, 1.0 / duration_s
     s = np.concatenate([np.asarray(x0, dtype=float), np.zeros(d)])
     for b in range(len(bounds) - 1):
         k0, k1 = bounds[b], bounds[b + 1]
         lo = k0 if b == 0 else k0 + 1  # the sample k0 already has its input from the last block
-        ticks = np.arange(lo, k1 + 1)
-        ph = np.clip(phi + omega * dt * (ticks - k0), ph_lo, ph_hi)
-        rows = ref_rows(ph)
-        moving = (ph < ph_hi)[:, None]
-        xr = rows[:, :d]
-        vr = rows[:, d : 2 * d] * (omega * moving)
-        ar = rows[:, 2 * d :] * (omega**2 * moving)
-        fd = law_rows(ph) if law_rows is not None else desired_force(ph * duration_s, xr, vr)
-        phi_all[lo : k1 + 1], x_r[lo : k1 + 1], v_r[lo : k1 + 1], a_r[lo : k1 + 1], f_d[lo : k1 + 1] = ph, xr, vr, ar, fd
-        # u = x_r'' + c_d x_r' + k_d x_r + (K x_h + f_tremor - f_d)/m
-        u[lo : k1 + 1] = ar + robot.cd * vr + robot.kd * xr + u_patient[lo : k1 + 1] - fd / m
+        ph = np.minimum(np.maximum(phi + omega * steps[lo - k0 : k1 - k0 + 1], ph_lo), ph_hi)
+        rows = rows_at(ph)
+        moving = ph < ph_hi
+        if tabulated_law:
+            if moving[-1]:
+                uref = rows @ weights(omega, True)
+            else:
+                uref = np.where(moving[:, None], rows @ weights(omega, True), rows @ weights(omega, False))
+        else:
+            xr = rows[:, :d]
+            vr = rows[:, d : 2 * d] * (omega * moving[:, None])
+            fd = law_lookup(ph) if law_lookup is not None else desired_force(ph * duration_s, xr, vr)
+            f_law[lo : k1 + 1] = fd
+            uref = (rows @ weights(omega, True) if moving[-1] else
+                    np.where(moving[:, None], rows @ weights(omega, True), rows @ weights(omega, False))) - fd / m
+        u[lo : k1 + 1] = uref + u_patient[lo : k1 + 1]
+        phi_all[lo : k1 + 1] = ph
+        omega_all[lo : k1 + 1] = omega
         length = k1 - k0
         if length == 0:
             break
         if length not in maps:
-            maps[length] = _block_maps(sys.phi, sys.g1, sys.g2, length, d)
-        A, G, Ms, Mu = maps[length]
-        ub = u[k0 : k1 + 1].ravel()
-        x_mean = Ms @ s + Mu @ ub
-        s = A @ s + G @ ub
-        f_mean = (csum[k1 + 1] - csum[k0]) / (length + 1) - x_mean @ stiffness_true.T
-        xh_meas = x_mean + f_mean @ kinv.T  # x~_h = x + K^-1 f_h, averaged over the block
-        ph_mid = float(np.mean(phi_all[k0 : k1 + 1]))
-        at = int_at(ph_mid)
-        slope, x_at = at[:d], at[d:]
-        delta = float(slope @ (xh_meas - x_at)) / (float(slope @ slope) + eps)
+            A, G, Ms, Mu = _block_maps(sys.phi, sys.g1, sys.g2, length, d)
+            maps[length] = (np.concatenate([Ms, A]), np.concatenate([Mu, G]))
+        Mall, Gall = maps[length]
+        both = Mall @ s + Gall @ u[k0 : k1 + 1].ravel()  # [mean x over the block; the end state]
+        s = both[d:]
+        xh_meas = through @ both[:d] + (csum[k1 + 1] - csum[k0]) / (length + 1)
+        ph_mid = (float(ph.sum()) + (phi_all[k0] if b > 0 else 0.0)) / (length + 1)
+        if uniform:
+            pos = (ph_mid - ph_lo) / h_p
+            i = min(max(int(pos), 0), n_p - 2)
+            w = min(max(pos - i, 0.0), 1.0)
+            at = int_table[i] * (1.0 - w) + int_table[i + 1] * w
+        else:
+            at = int_rows(np.array([ph_mid]))[0]
+        slope = at[:d]
+        delta = float(np.dot(slope, xh_meas - at[d:])) / (float(np.dot(slope, slope)) + eps)
         tb = dt * length
         # the phase never runs backwards, nor faster than 2.5x the plan: a patient's tempo within a
         # movement is bounded, and a bad force reading (a wrong stiffness, a push) cannot send
         # the reference back to the start
         rate = min(max(omega + kp * delta, w_lo), w_hi)
-        phi = phi + rate * tb
+        phi = min(max(phi + rate * tb, ph_lo), ph_hi)
         omega = min(max(omega + ki * delta * tb, w_lo), w_hi)
-        phi = min(max(phi, ph_lo), ph_hi)
+    # the reference the ticks were given, read once for all of them
+    rows = rows_at(phi_all)
+    moving = (phi_all < ph_hi)[:, None]
+    x_r = rows[:, :d]
+    v_r = rows[:, d : 2 * d] * (omega_all[:, None] * moving)
+    a_r = rows[:, 2 * d : 3 * d] * (omega_all[:, None] ** 2 * moving)
+    f_d = rows[:, 3 * d :] if tabulated_law else f_law
     return x_r, v_r, a_r, f_d, phi_all
+
+
+def _refines(fine: NDArray[np.float64], coarse: NDArray[np.float64]) -> bool:
+    """Both grids uniform over the same range, and every coarse knot a knot of ``fine``."""
+    nf, nc = fine.shape[0], coarse.shape[0]
+    if nf < 2 or nc < 2 or (nf - 1) % (nc - 1) != 0:
+        return False
+    if abs(float(fine[0]) - float(coarse[0])) > 1e-12 or abs(float(fine[-1]) - float(coarse[-1])) > 1e-12:
+        return False
+    for g in (fine, coarse):
+        h = (float(g[-1]) - float(g[0])) / (g.shape[0] - 1)
+        if float(np.max(np.abs(np.diff(g) - h))) > 1e-9 * h:
+            return False
+    return True
