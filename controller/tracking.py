@@ -189,7 +189,7 @@ def tracked_reference(
         bounds = [0, 0]
     phi_all = np.empty(n)
     omega_all = np.empty(n)
-    f_law = np.empty((n, d)) if not tabulated_law else None
+    f_law = np.empty((n, d))  # the law per tick, when it is not in the table
     u = np.empty((n, d))
     phi, omega = 0.0, 1.0 / duration_s
     s = np.concatenate([np.asarray(x0, dtype=float), np.zeros(d)])
