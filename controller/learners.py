@@ -712,27 +712,41 @@ class Best:
         K = kv[:, :, None] if dims == 1 else np.stack([kv[:, [0, 1]], kv[:, [1, 2]]], axis=1)
         return K, theta[:, nk:], resid
 
-    def _refine(self, evaluate, lo: float, hi: float, m: float, xatol: float = 1e-5) -> None:
-        """Refine the profile residual's minimum in [lo, hi] from ``m``: parabolic steps through
-        ``m - h, m, m + h``, the stencil shrinking to twice the last step (superlinear near a
-        smooth minimum), with the vertex kept inside the stencil and the bracket (safeguards).
-        ``evaluate(etas) -> costs`` records every point it is asked for; the caller takes the best.
-        ``xatol`` 10 us: a duration 10 us off moves the minimum-jerk path by < 6 um (< 0.6 mN at
-        100 N/m), far below the sensor noise."""
-        h = (hi - lo) / 4
+    @staticmethod
+    def _vertex(x: NDArray[np.float64], c: NDArray[np.float64]) -> float | None:
+        """The vertex of the parabola through three points (any spacing); None unless convex."""
+        if not (x[0] < x[1] < x[2]):
+            return None
+        d1, d2 = (c[1] - c[0]) / (x[1] - x[0]), (c[2] - c[1]) / (x[2] - x[1])
+        curv = (d2 - d1) / (x[2] - x[0])
+        if not curv > 0:
+            return None
+        return float(0.5 * (x[0] + x[1]) - d1 / (2 * curv))
+
+    def _refine(self, evaluate, lo: float, hi: float, pts: NDArray[np.float64], cost: NDArray[np.float64],
+                xatol: float = 1e-5) -> None:
+        """Refine the profile residual's minimum in [lo, hi] from three evaluated points about it:
+        parabolic steps, each new stencil ``v - h, v, v + h`` about the last vertex with ``h``
+        twice the last step (superlinear near a smooth minimum), the vertex kept inside the
+        stencil and the bracket (safeguards). ``evaluate(etas) -> costs`` records every point it
+        is asked for; the caller takes the best. ``xatol`` 10 us: a duration 10 us off moves the
+        minimum-jerk path by < 6 um (< 0.6 mN at 100 N/m), far below the sensor noise."""
+        if not (pts[0] < pts[1] < pts[2]):  # the best grid point is at an end: search its interval
+            pts = np.array([lo, 0.5 * (lo + hi), hi])
+            cost = evaluate(pts)
+        m = float(pts[int(np.argmin(cost))])
         for _ in range(30):
-            pts = np.clip(np.array([m - h, m, m + h]), lo, hi)
-            c = evaluate(pts)
-            curv = c[2] - 2 * c[1] + c[0]
-            if curv > 0 and pts[0] < pts[1] < pts[2]:
-                v = float(np.clip(m + h * (c[0] - c[2]) / (2 * curv), pts[0], pts[2]))
-            else:  # no parabola here: walk to the best of the three
-                v = float(pts[int(np.argmin(c))])
+            v = self._vertex(pts, cost)
+            if v is None:  # no parabola here: walk to the best of the three
+                v = float(pts[int(np.argmin(cost))])
+            v = min(max(v, lo, float(pts[0])), hi, float(pts[2]))
             step = abs(v - m)
-            m = v
-            if step < xatol and h <= 100 * xatol:
+            if step < xatol:
                 break  # the vertex is within xatol of a point already evaluated
-            h = min(h, max(2 * step, xatol))
+            h = max(min(2 * step, 0.5 * float(pts[2] - pts[0])), xatol)
+            m = v
+            pts = np.clip(np.array([m - h, m, m + h]), lo, hi)
+            cost = evaluate(pts)
 
     def _fit(self, task: Task, state) -> dict[str, Any]:
         state = dict(state)
@@ -779,7 +793,8 @@ class Best:
             if k is None:
                 cost = evaluate(np.append(grid, eta))[:-1]
                 k = int(np.argmin(cost))
-                self._refine(evaluate, float(grid[max(k - 1, 0)]), float(grid[min(k + 1, grid.shape[0] - 1)]), float(grid[k]))
+                around = [max(k - 1, 0), k, min(k + 1, grid.shape[0] - 1)]
+                self._refine(evaluate, float(grid[around[0]]), float(grid[around[2]]), grid[around], cost[around])
             best_eta = min(tried, key=lambda e: tried[e][0])
             best_cost = tried[best_eta][0]
             # Move eta only when the data say so: a likelihood-ratio test against the current
