@@ -217,12 +217,13 @@ def test_a_therapist_runs_a_session_from_the_dashboard(browser: Any, server: Ser
         c = canvas(page)
         before = png(c.screenshot())  # waits for the viser client's start-up (DESIGN.md §8)
         assert before.std() > 0.03, "the 3D view is blank"
-        p.get_by_label("Iterations").fill("20")
+        p.get_by_label("Iterations").fill("50")
         p.get_by_label("Real time").check()
         p.get_by_role("button", name="Start session").click()
-        page.wait_text("#live-progress-text", "iteration 1 of 20", "moving")
+        page.wait_text("#live-progress-text", "iteration 1 of 50", "moving")
         # software WebGL on a shared machine: a canvas screenshot can take seconds, so the session is
-        # long (20 x (2 s + 1 s rest), stopped long before its end) and the two screenshots are simply taken one after the other
+        # long (50 x (2 s + 1 s rest), stopped long before its end: a session that had ended would
+        # leave Stop disabled) and the two screenshots are simply taken one after the other
         a = png(c.screenshot())
         time.sleep(0.5)
         b = png(c.screenshot())
@@ -252,8 +253,8 @@ def test_a_therapist_runs_a_session_from_the_dashboard(browser: Any, server: Ser
             pid = next(x["id"] for x in sid if x["code"] == "P-100")
             sess = c_api.get(f"/patients/{pid}/sessions").json()["items"][0]
         k = sess["completed_iterations"]
-        assert sess["status"] == "stopped" and 1 <= k < 20 and len(sess["iterations"]) == k
-        assert f"{k} of 20" in text
+        assert sess["status"] == "stopped" and 1 <= k < 50 and len(sess["iterations"]) == k
+        assert f"{k} of 50" in text
         assert p.get_by_role("button", name="Stop").is_disabled()
         page.shot("dashboard-06-stopped")
         with api(server, ADMIN) as admin:
@@ -264,7 +265,7 @@ def test_a_therapist_runs_a_session_from_the_dashboard(browser: Any, server: Ser
         p.get_by_role("tab", name="History").click()
         row = p.locator("#hist-table tbody tr").first
         row.wait_for()
-        assert "stopped" in row.inner_text() and f"{k} of 20" in row.inner_text()
+        assert "stopped" in row.inner_text() and f"{k} of 50" in row.inner_text()
         page.wait_text("#traj-summary", "learned trajector")
         assert page.trace_len("traj-plot", 0) > 10
         with p.expect_download() as dl:
