@@ -348,5 +348,31 @@ def test_pooled_iterations_carry_the_cores_halt_count() -> None:
         "demonstration_data": [],
     }
     state = SessionRun(scenario).learner_state()
-    ok, record, new_state, completed, halts = compute._iterate(scenario, state, 2)
+    ok, record, new_state, completed, halts, _ = compute._step(compute._pack(scenario), compute._pack(state), 2)
     assert ok == "ok" and not record["stopped"] and completed == 1 and halts == 0
+
+
+def test_a_worker_continues_its_last_run_exactly_as_a_rebuilt_one() -> None:
+    """The worker keeps the run it advanced, keyed by the exact state it returned: the next
+    iteration continues it in memory, and gives what rebuilding the run from that state gives;
+    a state it did not return (an iteration the server did not keep) is rebuilt, never continued."""
+    import json
+
+    from controller.session import SessionRun
+    from server.sessions import compute
+
+    scenario = compute._pack({"seed": 5, "dims": 1, "iterations": 4, "learner": {"method": "best", "options": {}},
+                              "patient": {"sensor_noise_n": 0.5}})
+    compute._RUNS.clear()
+    first = compute._step(scenario, compute._pack(SessionRun(compute._unpack(scenario)).learner_state()), 0)
+    assert len(compute._RUNS) == 1
+    cont = compute._step(scenario, first[2], 0)  # continues the kept run
+    compute._RUNS.clear()
+    rebuilt = compute._step(scenario, first[2], 0)  # the same state, rebuilt
+    assert cont[3] == rebuilt[3] == 2
+    assert json.loads(cont[5]) == json.loads(rebuilt[5])
+    assert cont[1]["true_force_error_rms_n"] == rebuilt[1]["true_force_error_rms_n"]
+    # the server discards iteration 3 and asks again from iteration 2's state: not the kept run
+    third = compute._step(scenario, cont[2], 0)
+    again = compute._step(scenario, cont[2], 0)
+    assert third[3] == again[3] == 3 and json.loads(third[5]) == json.loads(again[5])

@@ -60,21 +60,6 @@ def _open(scenario: dict[str, Any], state: dict[str, Any] | None) -> tuple[Any, 
     return ("ok", run.total, run.completed, run.learner_state())
 
 
-def _iterate(scenario: dict[str, Any], state: dict[str, Any], halts: int) -> tuple[Any, ...]:
-    from controller.errors import ControllerError
-    from controller.session import SessionRun
-
-    try:
-        run = SessionRun(scenario, learner_state=state)
-        # The core counts consecutive safety halts on the run object (a retry draws a new movement,
-        # the third halt in a row ends the session); carry the count across rebuilt runs.
-        run.consecutive_halts = halts  # type: ignore[attr-defined]
-        record = run.run_iteration()
-    except ControllerError as exc:
-        return _error(exc)
-    return ("ok", record, run.learner_state(), run.completed, getattr(run, "consecutive_halts", 0))
-
-
 def _learned(scenario: dict[str, Any], state: dict[str, Any]) -> tuple[Any, ...]:
     from controller.errors import ControllerError
     from controller.session import SessionRun
@@ -103,16 +88,49 @@ def _open_packed(scenario: bytes, state: bytes | None) -> tuple[Any, ...]:
     return result if result[0] == "error" else (*result[:3], _pack(result[3]))
 
 
+#: The runs this worker advanced last, by the digest of (scenario, the packed state it returned):
+#: the next iteration of a session that comes back here with those exact bytes continues the run
+#: in memory instead of rebuilding it (parsing the scenario, fitting the nominal path, converting
+#: the JSON state: ~11 ms of a ~55 ms iteration). Anything else — another worker's state, an
+#: iteration the server did not keep — does not match and is rebuilt from the state, which the
+#: core guarantees resumes exactly.
+_RUNS: dict[bytes, Any] = {}
+_RUNS_KEPT = 4
+
+
+def _digest(scenario: bytes, state: bytes) -> bytes:
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=20)
+    h.update(scenario)
+    h.update(b"\x00")
+    h.update(state)
+    return h.digest()
+
+
 def _step(scenario: bytes, state: bytes, halts: int) -> tuple[Any, ...]:
-    """:func:`_iterate` on packed values; the new state comes back packed and also encoded as JSON
+    """One iteration on packed values; the new state comes back packed and also encoded as JSON
     text for its column, here in the (low-priority) worker rather than in the web server."""
+    from controller.errors import ControllerError
+    from controller.session import SessionRun
     from server.sessions.records import encode_json
 
-    result = _iterate(_unpack(scenario), _unpack(state), halts)
-    if result[0] == "error":
-        return result
-    ok, record, new_state, completed, halts = result
-    return (ok, record, _pack(new_state), completed, halts, encode_json(new_state))
+    run = _RUNS.pop(_digest(scenario, state), None)
+    try:
+        if run is None:
+            run = SessionRun(_unpack(scenario), learner_state=_unpack(state))
+        # The core counts consecutive safety halts on the run object (a retry draws a new movement,
+        # the third halt in a row ends the session); carry the count across rebuilt runs.
+        run.consecutive_halts = halts  # type: ignore[attr-defined]
+        record = run.run_iteration()
+    except ControllerError as exc:
+        return _error(exc)
+    new_state = run.learner_state()
+    packed = _pack(new_state)
+    while len(_RUNS) >= _RUNS_KEPT:
+        _RUNS.pop(next(iter(_RUNS)))
+    _RUNS[_digest(scenario, packed)] = run
+    return ("ok", record, packed, run.completed, getattr(run, "consecutive_halts", 0), encode_json(new_state))
 
 
 def _learned_packed(scenario: bytes, state: bytes) -> tuple[Any, ...]:
