@@ -203,11 +203,12 @@ def test_a_therapist_runs_a_session_from_the_dashboard(browser: Any, server: Ser
         p.get_by_role("button", name="Record from the virtual patient").click()
         page.wait_text("#demo-summary", "3 demonstrations")
         assert page.page.evaluate("() => document.getElementById('demo-plot').data.length") == 4  # + the DMP
-        # the patient's own reach (0 -> 0.3 m in 2 s), as an external tracker would record it: a
-        # demonstration from another start and tempo makes a prior that best cannot yet recover from
-        # (the closing note of session 2), and the session would end in safety halts
+        # the patient's own reach (the form's default 0.02 -> 0.28 m, here in 2 s), as an external
+        # tracker would record it: a demonstration from another start and tempo makes a prior that
+        # best cannot yet recover from (the closing note of session 2); the session would end in
+        # safety halts
         t = np.linspace(0.0, 2.0, 201)
-        x = 0.3 * (10 * (t / 2.0) ** 3 - 15 * (t / 2.0) ** 4 + 6 * (t / 2.0) ** 5)
+        x = 0.02 + 0.26 * (10 * (t / 2.0) ** 3 - 15 * (t / 2.0) ** 4 + 6 * (t / 2.0) ** 5)
         csv = ARTIFACTS / "demonstration.csv"
         csv.write_text("t,x\n" + "".join(f"{a:.3f},{b:.5f}\n" for a, b in zip(t, x, strict=True)))
         p.get_by_label("CSV file").set_input_files(str(csv))

@@ -165,8 +165,10 @@ function fillProfile(p) {
   if (Array.isArray(k)) { setVal("vp-k", k[0][0]); setVal("vp-kxy", k[0][1]); setVal("vp-kyy", k[1][1]); }
   else { setVal("vp-k", k === undefined ? 100 : k); setVal("vp-kxy", 0); setVal("vp-kyy", k === undefined ? 100 : k); }
   const m = vp.motion || {};
-  const start = m.start_m || (dims === 2 ? [0.07, 0.115] : [0.0]);
-  const goal = m.goal_m || (dims === 2 ? [0.27, 0.215] : [0.3]);
+  // a new 1-D patient reaches 0.26 m from 2 cm inside the plate's edge (a hand resting on the
+  // edge, or a 5 N assist's lead past the far end, would trip the workspace supervisor)
+  const start = m.start_m || (dims === 2 ? [0.07, 0.115] : [0.02]);
+  const goal = m.goal_m || (dims === 2 ? [0.27, 0.215] : [0.28]);
   setVal("vp-sx", mm(start[0])); setVal("vp-sy", mm(start[1] ?? 0.165));
   setVal("vp-gx", mm(goal[0])); setVal("vp-gy", mm(goal[1] ?? 0.165));
   setVal("vp-dur", m.duration_s ?? 2.0);
@@ -195,7 +197,7 @@ function profileBody() {
   if (current && current.kind === "samples" && dims === state.patient.dims) vp.motion = current;
   else {
     const pos = (x, y) => (dims === 2 ? [x / 1000, y / 1000] : [x / 1000]);
-    vp.motion = { kind: "minimum_jerk", start_m: pos(num("vp-sx") ?? 0, num("vp-sy") ?? 165), goal_m: pos(num("vp-gx") ?? 300, num("vp-gy") ?? 165), duration_s: num("vp-dur") ?? 2 };
+    vp.motion = { kind: "minimum_jerk", start_m: pos(num("vp-sx") ?? 20, num("vp-sy") ?? 165), goal_m: pos(num("vp-gx") ?? 280, num("vp-gy") ?? 165), duration_s: num("vp-dur") ?? 2 };
   }
   return {
     code: $("pf-code").value.trim(), display_name: $("pf-name").value.trim(), birth_year: num("pf-birth"),
