@@ -31,7 +31,7 @@ from controller import plans
 from controller.adam import AdamConfig, AdamState, adam_init, adam_step
 from controller.errors import InputError, UnknownMethodError
 from controller.forces import Prescription
-from controller.memo import remember
+from controller.memo import array_key, recall, recall_by_identity
 from controller.minjerk import minimum_jerk
 from controller.rls import RLSState, poly_features, poly_gradient, rls_init, rls_update
 
@@ -79,18 +79,15 @@ class Task:
             return self.prescription.evaluate(t, x_r, v_r, self.start, self.goal)
         # read on the nominal path, f_d depends on t alone: the same grid gives the same (read-only) law
         t = np.asarray(t, dtype=float)
-        key = (t.shape, hash(t.tobytes()))
-        hit = self._law_memo.get(key)
-        if hit is not None:
-            return hit
+        return recall(self._law_memo, array_key(t), lambda: self._law_on_nominal(t), 8)
+
+    def _law_on_nominal(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        assert self.nominal_position is not None and self.nominal_velocity is not None
         grid = np.linspace(0.0, 1.0, self.nominal_velocity.shape[0])
         ph = np.clip(t / self.iteration_s, 0.0, 1.0)
         x_n = np.stack([np.interp(ph, grid, self.nominal_position[:, d]) for d in range(self.dims)], axis=1)
         v_n = np.stack([np.interp(ph, grid, self.nominal_velocity[:, d]) for d in range(self.dims)], axis=1)
-        f = self.prescription.evaluate(t, x_n, v_n, self.start, self.goal)
-        f.flags.writeable = False
-        remember(self._law_memo, key, f, 8)
-        return f
+        return self.prescription.evaluate(t, x_n, v_n, self.start, self.goal)
 
 
 @dataclass(frozen=True)
@@ -571,13 +568,8 @@ class Best:
     def _prior_samples(self, prior: dict[str, Any], iteration_s: float):
         # the prior object stays the same through a session: remember it by identity (keeping a
         # reference, so the id cannot be reused), and by value across sessions (_prior_table)
-        memo = self.__dict__.setdefault("_prior_memo", {})
-        hit = memo.get((id(prior), iteration_s))
-        if hit is not None and hit[0] is prior:
-            return hit[1]
-        value = _prior_table(json.dumps(prior, sort_keys=True), iteration_s)
-        remember(memo, (id(prior), iteration_s), (prior, value), 16)
-        return value
+        return recall_by_identity(self.__dict__.setdefault("_prior_memo", {}), (prior,), iteration_s,
+                                  lambda: _prior_table(json.dumps(prior, sort_keys=True), iteration_s), 16)
 
     def _priors(self, task: Task, state, phase: NDArray[np.float64], etas: NDArray[np.float64]) -> NDArray[np.float64]:
         """The prior on ``phase`` for each candidate duration, shape (n_eta, n, dims)."""
@@ -602,44 +594,39 @@ class Best:
 
     #: each stored iteration's share of the normal equations, by the identity of its phase array
     #: (kept alive beside it): an iteration's bins never change once stored
-    _entry_memo: dict[tuple[int, int], tuple[Any, tuple]] = {}
+    _entry_memo: dict[tuple, tuple] = {}
 
     @staticmethod
     def _entry_products(entry: dict[str, Any], n_basis: int) -> tuple:
         """(W B, B^T W B, B^T W f, f^T W f) of one stored iteration."""
         ph = entry["phase"]
-        memo = Best._entry_memo
-        key = (id(ph), n_basis)
-        hit = memo.get(key)
-        if hit is not None and hit[0] is ph:
-            return hit[1]
-        w = np.asarray(entry["w"], dtype=float)
-        f = np.asarray(entry["f"], dtype=float)
-        B = _gauss_basis(np.asarray(ph, dtype=float), n_basis)
-        WB = B * w[:, None]
-        products = (WB, WB.T @ B, WB.T @ f, float(np.sum(w[:, None] * f * f)))
-        if isinstance(ph, np.ndarray):  # a list (a resumed state) is converted anew each time
-            remember(memo, key, (ph, products), 64)
-        return products
+
+        def compute() -> tuple:
+            w = np.asarray(entry["w"], dtype=float)
+            f = np.asarray(entry["f"], dtype=float)
+            B = _gauss_basis(np.asarray(ph, dtype=float), n_basis)
+            WB = B * w[:, None]
+            return (WB, WB.T @ B, WB.T @ f, float(np.sum(w[:, None] * f * f)))
+
+        # a list (a resumed state) is converted anew each time
+        return recall_by_identity(Best._entry_memo, (ph,), ("products", n_basis), compute, 64,
+                                  keep=isinstance(ph, np.ndarray))
 
     def _entry_normal(self, task: Task, state, entry: dict[str, Any]):
         """One stored iteration's (M, b, f^T W f, sum w) under the (demonstration) prior,
         remembered by identity."""
         ph, prior = entry["phase"], state["prior"]
-        memo = Best._entry_memo
-        key = (id(ph), -1 - id(prior))
-        hit = memo.get(key)
-        if hit is not None and hit[0] is ph and hit[1][0] is prior:
-            return hit[1][1]
-        WB, BWB, BWf, fWf = self._entry_products(entry, state["n_basis"])
-        x, w = np.asarray(entry["x"], dtype=float), np.asarray(entry["w"], dtype=float)
-        st = {"x": x, "f": np.asarray(entry["f"], dtype=float), "w": w, "WB": WB, "BWB": BWB, "BWf": BWf}
-        d = (x - self._prior(task, state, np.asarray(ph, dtype=float)))[None]
-        M, b = self._normal(task, state, d, st)
-        value = (M, b, fWf, float(w.sum()))
-        if isinstance(ph, np.ndarray):
-            remember(memo, key, (ph, (prior, value)), 64)
-        return value
+
+        def compute() -> tuple:
+            WB, BWB, BWf, fWf = self._entry_products(entry, state["n_basis"])
+            x, w = np.asarray(entry["x"], dtype=float), np.asarray(entry["w"], dtype=float)
+            st = {"x": x, "f": np.asarray(entry["f"], dtype=float), "w": w, "WB": WB, "BWB": BWB, "BWf": BWf}
+            d = (x - self._prior(task, state, np.asarray(ph, dtype=float)))[None]
+            M, b = self._normal(task, state, d, st)
+            return (M, b, fWf, float(w.sum()))
+
+        return recall_by_identity(Best._entry_memo, (ph, prior), ("normal", state["n_basis"]), compute, 64,
+                                  keep=isinstance(ph, np.ndarray))
 
     def _solve_batch(self, task: Task, state, etas: NDArray[np.float64] | None, st: dict[str, Any]):
         """Weighted LS for (K, zeta) over every stored iteration, for each candidate ``eta`` at once.
@@ -829,13 +816,8 @@ class Best:
 
     def _phase_basis(self, phase: NDArray[np.float64], nb: int) -> NDArray[np.float64]:
         """:func:`_gauss_basis`, remembered for the few phase grids plans are drawn on."""
-        key = (phase.shape, hash(np.ascontiguousarray(phase).tobytes()), nb)
-        memo = self.__dict__.setdefault("_phase_basis_memo", {})
-        hit = memo.get(key)
-        if hit is None:
-            hit = _gauss_basis(phase, nb)
-            remember(memo, key, hit, 8)
-        return hit
+        return recall(self.__dict__.setdefault("_phase_basis_memo", {}), (array_key(phase), nb),
+                      lambda: _gauss_basis(phase, nb), 8)
 
     # -- the interface -----------------------------------------------------------------------
 

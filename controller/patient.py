@@ -23,7 +23,7 @@ import scipy.interpolate
 from numpy.typing import NDArray
 
 from controller.errors import InputError, ShapeError, UnknownMethodError
-from controller.memo import remember
+from controller.memo import array_key, recall
 from controller.minjerk import minimum_jerk
 from controller.validation import check_trajectory, number
 
@@ -125,14 +125,7 @@ class PatientModel:
     def _intended_memo(self, t: NDArray[np.float64], speed_factor: float) -> NDArray[np.float64]:
         """:meth:`intended`, read-only and remembered for the last few grids (a steady patient
         moves on the same grid every iteration)."""
-        key = (t.shape, hash(t.tobytes()), float(speed_factor))
-        memo = self._path_memo
-        hit = memo.get(key)
-        if hit is None:
-            hit = self.intended(t, speed_factor)
-            hit.flags.writeable = False
-            remember(memo, key, hit, 4)
-        return hit
+        return recall(self._path_memo, (array_key(t), float(speed_factor)), lambda: self.intended(t, speed_factor), 4)
 
     def realize(self, t: NDArray[np.float64], speed_factor: float, rng: np.random.Generator) -> Realization:
         n = t.shape[0]

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from controller import dmp as dmp_mod
 from controller.errors import NumericalError
-from controller.memo import remember
+from controller.memo import array_key, recall
 from controller.minjerk import minimum_jerk_derivatives
 from controller.smoothing import savgol
 
@@ -43,14 +43,7 @@ _DERIVATIVES_MEMO: dict[tuple, tuple] = {}
 
 def _derivatives_memo(t: NDArray[np.float64], x: NDArray[np.float64]):
     """:func:`_derivatives` of a signal seen before on the same grid (read-only results)."""
-    key = (x.shape, hash(t.tobytes()), hash(np.ascontiguousarray(x).tobytes()))
-    hit = _DERIVATIVES_MEMO.get(key)
-    if hit is None:
-        hit = _derivatives(t, x)
-        for arr in hit:
-            arr.flags.writeable = False
-        remember(_DERIVATIVES_MEMO, key, hit, 16)
-    return hit
+    return recall(_DERIVATIVES_MEMO, (array_key(t), array_key(x)), lambda: _derivatives(t, x), 16)
 
 
 def _smooth_derivatives(t: NDArray[np.float64], x: NDArray[np.float64]):
@@ -69,7 +62,7 @@ def plan_key(plan: Any) -> Any:
     if isinstance(plan, dict):
         return tuple((k, plan_key(plan[k])) for k in sorted(plan))
     if isinstance(plan, np.ndarray):
-        return ("array", plan.dtype.str, plan.shape, hash(np.ascontiguousarray(plan).tobytes()))
+        return ("array", *array_key(plan))
     if isinstance(plan, (list, tuple)):
         return tuple(plan_key(v) for v in plan)
     if isinstance(plan, np.generic):
@@ -147,14 +140,9 @@ def evaluate(plan: dict[str, Any], t: NDArray[np.float64], *, time_scale: float 
         v, a = _smooth_derivatives(t, x)
         return x, v, a
     if kind == "minimum_jerk":
-        key = ("minimum_jerk", plan_key(plan), float(time_scale), t.shape, hash(t.tobytes()))
-        hit = _DERIVATIVES_MEMO.get(key)
-        if hit is None:  # (ilc step 2 plans on the same base every iteration)
-            hit = minimum_jerk_derivatives(t, plan["start"], plan["goal"], plan["duration_s"] * time_scale)
-            for arr in hit:
-                arr.flags.writeable = False
-            remember(_DERIVATIVES_MEMO, key, hit, 16)
-        return hit
+        # (ilc step 2 plans on the same base every iteration)
+        return recall(_DERIVATIVES_MEMO, ("minimum_jerk", plan_key(plan), float(time_scale), array_key(t)),
+                      lambda: minimum_jerk_derivatives(t, plan["start"], plan["goal"], plan["duration_s"] * time_scale), 16)
     if kind == "dmp":
         model = dmp_mod.DMPModel.from_dict(plan["model"])
         return dmp_mod.rollout_states(model, t, tau=model.tau * time_scale)

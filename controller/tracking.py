@@ -49,7 +49,7 @@ def _lerp_table(grid: NDArray[np.float64], table: NDArray[np.float64]):
     the grid), every column at once — by index arithmetic on a uniform grid, else ``np.interp``."""
     n_p = grid.shape[0]
     h = (grid[-1] - grid[0]) / (n_p - 1)
-    if n_p >= 2 and float(np.max(np.abs(np.diff(grid) - h))) <= 1e-9 * h:
+    if _uniform(grid):
         g0, last, inv_h = float(grid[0]), n_p - 2, 1.0 / h
         lower, step = table[:-1], table[1:] - table[:-1]
 
@@ -178,7 +178,7 @@ def tracked_reference(
     csum = np.concatenate([np.zeros((1, d)), np.cumsum(sensed, axis=0)])
     n_p = phase_grid.shape[0]
     h_p = (ph_hi - ph_lo) / (n_p - 1)
-    uniform = _refines(phase_grid, phase_grid)
+    uniform = _uniform(phase_grid)
     int_table = np.concatenate([dxh, x_int], axis=1)
     int_rows = _lerp_table(phase_grid, int_table)
     steps = np.arange(cfg.block + 1) * dt
@@ -258,8 +258,13 @@ def _refines(fine: NDArray[np.float64], coarse: NDArray[np.float64]) -> bool:
         return False
     if abs(float(fine[0]) - float(coarse[0])) > 1e-12 or abs(float(fine[-1]) - float(coarse[-1])) > 1e-12:
         return False
-    for g in (fine, coarse):
-        h = (float(g[-1]) - float(g[0])) / (g.shape[0] - 1)
-        if float(np.max(np.abs(np.diff(g) - h))) > 1e-9 * h:
-            return False
-    return True
+    return _uniform(fine) and _uniform(coarse)
+
+
+def _uniform(grid: NDArray[np.float64]) -> bool:
+    """At least two points, equally spaced (to 1e-9 of the spacing)."""
+    n = grid.shape[0]
+    if n < 2:
+        return False
+    h = (float(grid[-1]) - float(grid[0])) / (n - 1)
+    return float(np.max(np.abs(np.diff(grid) - h))) <= 1e-9 * abs(h)
