@@ -47,16 +47,10 @@ pytestmark = pytest.mark.skipif(
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
-    srv = ServerProcess(
-        tmp_path_factory.mktemp("dashboard") / "data", viser=True, rest_s=1.0, env={"PHRI_VISER_HZ": "20"}
-    )
-    srv.start()
-    srv.create_user(*ADMIN, "admin")
-    srv.create_user(*THERAPIST, "therapist")
-    try:
+    data = tmp_path_factory.mktemp("dashboard") / "data"
+    with ServerProcess(data, viser=True, rest_s=1.0, env={"PHRI_VISER_HZ": "20"}) as srv:
+        srv.create_staff()
         yield srv
-    finally:
-        srv.stop()
 
 
 @pytest.fixture(scope="module")

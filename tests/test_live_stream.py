@@ -29,14 +29,9 @@ MOVE_S = 1.5
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
-    srv = ServerProcess(tmp_path_factory.mktemp("live-stream") / "data", viser=False, rest_s=0.5)
-    srv.start()
-    srv.create_user(*ADMIN, "admin")
-    srv.create_user(*THERAPIST, "therapist")
-    try:
+    with ServerProcess(tmp_path_factory.mktemp("live-stream") / "data", viser=False, rest_s=0.5) as srv:
+        srv.create_staff()
         yield srv
-    finally:
-        srv.stop()
 
 
 @pytest.fixture(scope="module")

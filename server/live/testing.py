@@ -129,6 +129,11 @@ class ServerProcess:
             cwd=Path(__file__).resolve().parents[2],
         )
 
+    def create_staff(self) -> None:
+        """The test clinic's accounts: ``ADMIN`` and ``THERAPIST``."""
+        self.create_user(*ADMIN, "admin")
+        self.create_user(*THERAPIST, "therapist")
+
     def token(self, username: str, password: str) -> str:
         r = httpx.post(f"{self.url}/api/v1/auth/login", json={"username": username, "password": password})
         r.raise_for_status()
