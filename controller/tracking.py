@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.hman import RobotParams, _closed_loop
-from controller.lti import discretize
+from controller.lti import discretize, propagate
 
 __all__ = ["TrackingConfig", "tracked_reference"]
 
@@ -167,73 +167,135 @@ def tracked_reference(
     v_w[d : 2 * d] = robot.cd * eye
     a_w[2 * d : 3 * d] = eye
 
-    def weights(omega: float, moving: bool) -> NDArray[np.float64]:
-        return k_w + (omega * v_w + (omega * omega) * a_w) if moving else k_w
+    # W(omega) = k_w + omega v_w + omega^2 a_w: the three never share a row, so it is the sum's rows
+    # scaled by omega^0, omega^1, omega^2
+    k_all = k_w + v_w + a_w
+    expo = np.zeros(table.shape[1])
+    expo[d : 2 * d], expo[2 * d : 3 * d] = 1.0, 2.0
 
+    def weights(omega: float, moving: bool) -> NDArray[np.float64]:
+        return np.power(omega, expo)[:, None] * k_all if moving else k_w
+
+    # a block's rows before the phase reaches its end, on a uniform grid: the lower row and the
+    # step to the next in one gather (the general lookup clips and serves the last blocks)
+    n_t = grid.shape[0]
+    fast = _uniform(grid)
+    t0_, inv_ht = float(grid[0]), (n_t - 1) / (float(grid[-1]) - float(grid[0]))
+    c_t = table.shape[1]
+    lower_step = np.concatenate([table[:-1], table[1:] - table[:-1]], axis=1)
+
+    def block_rows(ph: NDArray[np.float64]) -> NDArray[np.float64]:
+        pos = ph - t0_
+        pos *= inv_ht
+        i = pos.astype(np.intp)
+        pos -= i
+        ls = lower_step.take(i, axis=0)
+        return ls[:, :c_t] + pos[:, None] * ls[:, c_t:]
+
+    # Superposition: the closed loop is linear, so its state is the response to the start state
+    # and the patient (which the phase does not change: propagated for the whole iteration at
+    # once) plus the response to the reference (zero start state), the only part advanced block
+    # by block.
     u_patient = (x_h @ stiffness_true.T + f_tremor) / m
+    s_pat = propagate(sys, np.concatenate([np.asarray(x0, dtype=float), np.zeros(d)]), u_patient)
     # the phase detector's input, x~_h = x + K^-1 f_h with f_h = (K x_h + tremor + noise) - K x:
-    # averaged over a block, (I - K^-1 K) mean(x) + mean(K^-1 (K x_h + tremor + noise)), the latter by cumsum
+    # averaged over a block, (I - K^-1 K) mean(x) + mean(K^-1 (K x_h + tremor + noise)); the
+    # patient's share of it for every block at once, by cumsum
     through = eye - kinv @ stiffness_true
-    sensed = (x_h @ stiffness_true.T + f_tremor + noise) @ kinv.T
+    sensed = s_pat[:, :d] @ through.T + (x_h @ stiffness_true.T + f_tremor + noise) @ kinv.T
     csum = np.concatenate([np.zeros((1, d)), np.cumsum(sensed, axis=0)])
+    bounds = list(range(0, n - 1, cfg.block)) + [n - 1]
+    if len(bounds) < 2:
+        bounds = [0, 0]
+    k0s, k1s = np.array(bounds[:-1]), np.array(bounds[1:])
+    pat_mean = ((csum[k1s + 1] - csum[k0s]) / (k1s - k0s + 1)[:, None]).tolist()
     n_p = phase_grid.shape[0]
     h_p = (ph_hi - ph_lo) / (n_p - 1)
     uniform = _uniform(phase_grid)
     int_table = np.concatenate([dxh, x_int], axis=1)
     int_rows = _lerp_table(phase_grid, int_table)
+    int_list = int_table.tolist()
     steps = np.arange(cfg.block + 1) * dt
-    maps: dict[int, tuple] = {}
+    maps: dict[tuple[int, bool], tuple] = {}
 
-    bounds = list(range(0, n - 1, cfg.block)) + [n - 1]
-    if len(bounds) < 2:
-        bounds = [0, 0]
+    def block_maps(length: int, first: bool):
+        """(Z, G): [through mean x; end state] of the reference's share = Z z + G u_new, with
+        z = [state; the input at the block's first tick] (a later block) or the state (the first
+        block, whose first input is new)."""
+        if (length, first) not in maps:
+            A, G, Ms, Mu = _block_maps(sys.phi, sys.g1, sys.g2, length, d)
+            s_map, u_map = np.concatenate([through @ Ms, A]), np.concatenate([through @ Mu, G])
+            if first:
+                maps[(length, first)] = (s_map, u_map)
+            else:
+                maps[(length, first)] = (np.concatenate([s_map, u_map[:, :d]], axis=1), u_map[:, d:])
+        return maps[(length, first)]
+
     phi_all = np.empty(n)
     omega_all = np.empty(n)
     f_law = np.empty((n, d))  # the law per tick, when it is not in the table
-    u = np.empty((n, d))
     phi, omega = 0.0, 1.0 / duration_s
-    s = np.concatenate([np.asarray(x0, dtype=float), np.zeros(d)])
+    z = np.zeros(2 * d)  # the reference's share of the state (and, after the first block, its last input)
     for b in range(len(bounds) - 1):
         k0, k1 = bounds[b], bounds[b + 1]
-        lo = k0 if b == 0 else k0 + 1  # the sample k0 already has its input from the last block
-        ph = np.minimum(np.maximum(phi + omega * steps[lo - k0 : k1 - k0 + 1], ph_lo), ph_hi)
-        rows = rows_at(ph)
-        moving = ph < ph_hi
+        first = b == 0
+        lo = k0 if first else k0 + 1  # the sample k0 already has its input from the last block
+        length = k1 - k0
+        if phi >= ph_hi and not first:
+            # the phase has reached its end and stays there (it never runs backwards): every later
+            # tick holds the reference's last row, whatever the rate does
+            phi_all[lo:], omega_all[lo:] = ph_hi, omega
+            if not tabulated_law:
+                ph_end = np.full(n - lo, ph_hi)
+                rows = rows_at(ph_end)
+                f_law[lo:] = law_lookup(ph_end) if law_lookup is not None else desired_force(
+                    ph_end * duration_s, rows[:, :d], np.zeros((n - lo, d)))
+            break
+        ph = np.multiply(steps[lo - k0 : length + 1], omega, dtype=np.float64)
+        ph += phi
+        end_reached = float(ph[-1]) >= ph_hi
+        if end_reached:
+            np.minimum(ph, ph_hi, out=ph)
+        rows = block_rows(ph) if fast and not end_reached else rows_at(ph)
         if tabulated_law:
-            if moving[-1]:
+            if not end_reached:
                 uref = rows @ weights(omega, True)
             else:
+                moving = ph < ph_hi
                 uref = np.where(moving[:, None], rows @ weights(omega, True), rows @ weights(omega, False))
         else:
+            moving = ph < ph_hi
             xr = rows[:, :d]
             vr = rows[:, d : 2 * d] * (omega * moving[:, None])
             fd = law_lookup(ph) if law_lookup is not None else desired_force(ph * duration_s, xr, vr)
             f_law[lo : k1 + 1] = fd
-            uref = (rows @ weights(omega, True) if moving[-1] else
+            uref = (rows @ weights(omega, True) if not end_reached else
                     np.where(moving[:, None], rows @ weights(omega, True), rows @ weights(omega, False))) - fd / m
-        u[lo : k1 + 1] = uref + u_patient[lo : k1 + 1]
         phi_all[lo : k1 + 1] = ph
         omega_all[lo : k1 + 1] = omega
-        length = k1 - k0
         if length == 0:
             break
-        if length not in maps:
-            A, G, Ms, Mu = _block_maps(sys.phi, sys.g1, sys.g2, length, d)
-            maps[length] = (np.concatenate([Ms, A]), np.concatenate([Mu, G]))
-        Mall, Gall = maps[length]
-        both = Mall @ s + Gall @ u[k0 : k1 + 1].ravel()  # [mean x over the block; the end state]
-        s = both[d:]
-        xh_meas = through @ both[:d] + (csum[k1 + 1] - csum[k0]) / (length + 1)
-        ph_mid = (float(ph.sum()) + (phi_all[k0] if b > 0 else 0.0)) / (length + 1)
+        Z, G = block_maps(length, first)
+        both = Z @ z + G @ uref.ravel()  # [through mean x; the end state], the reference's share
+        z = np.concatenate([both[d:], uref[-1]])
+        # the PLL, in floats: the detector's reading against the intended path at the block's mean phase
+        xh_meas = [v + w for v, w in zip(both[:d].tolist(), pat_mean[b], strict=True)]
+        if not end_reached:  # the mean of lo..k1's phases, linear in the tick, and of tick k0's
+            ph_sum = length * phi + omega * dt * (length * (length + 1) // 2) if not first else float(ph.sum())
+        else:
+            ph_sum = float(ph.sum())
+        ph_mid = (ph_sum + (0.0 if first else phi_all[k0])) / (length + 1)
         if uniform:
             pos = (ph_mid - ph_lo) / h_p
             i = min(max(int(pos), 0), n_p - 2)
             w = min(max(pos - i, 0.0), 1.0)
-            at = int_table[i] * (1.0 - w) + int_table[i + 1] * w
+            lower, upper = int_list[i], int_list[i + 1]
+            at = [a + w * (c - a) for a, c in zip(lower, upper, strict=True)]
         else:
-            at = int_rows(np.array([ph_mid]))[0]
-        slope = at[:d]
-        delta = float(np.dot(slope, xh_meas - at[d:])) / (float(np.dot(slope, slope)) + eps)
+            at = int_rows(np.array([ph_mid]))[0].tolist()
+        num = sum(at[j] * (xh_meas[j] - at[d + j]) for j in range(d))
+        den = sum(at[j] * at[j] for j in range(d))
+        delta = num / (den + eps)
         tb = dt * length
         # the phase never runs backwards, nor faster than 2.5x the plan: a patient's tempo within a
         # movement is bounded, and a bad force reading (a wrong stiffness, a push) cannot send
