@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+import scipy.linalg.lapack
 from numpy.typing import NDArray
 
 from controller import dmp as dmp_mod
@@ -474,14 +475,19 @@ def _bin_average(t: NDArray[np.float64], arrays: list[NDArray[np.float64]], n_bi
 
 
 def _gauss_basis(phase: NDArray[np.float64], n: int) -> NDArray[np.float64]:
-    """Smooth phase basis for the correction of the intended path, zero at phase 0 (n_steps, n)."""
+    """Smooth phase basis for the correction of the intended path, zero at phase 0 (n_steps, n):
+    Gaussians of width ``1 / (n - 1)`` centred on ``j / (n - 1)``, tapered to 0 at the start."""
     if n == 0:
         return np.zeros((phase.shape[0], 0))
-    centres = np.linspace(0.0, 1.0, n)
     width = 1.0 / max(n - 1, 1)
-    ph = np.clip(phase, 0.0, 1.0)[:, None]
-    g = np.exp(-0.5 * ((ph - centres) / width) ** 2)
-    return g * (1.0 - np.exp(-((ph / (0.5 * width)) ** 2)))  # the hand starts where it starts
+    ph = np.clip(phase, 0.0, 1.0)
+    # exp(-((ph - c_j) / width)^2 / 2) = exp(-(u - j)^2 / 2) with u = ph / width, in place
+    g = np.subtract.outer(ph * (1.0 / width), np.arange(n, dtype=float))
+    np.square(g, out=g)
+    g *= -0.5
+    np.exp(g, out=g)
+    g *= (1.0 - np.exp(-((ph * (2.0 / width)) ** 2)))[:, None]  # the hand starts where it starts
+    return g
 
 
 #: per dimension count, E[a] (dims, nk): f_a = -(d @ E[a]) @ k for the unknowns k of a symmetric K
@@ -502,6 +508,11 @@ def _prior_table(prior_json: str, iteration_s: float):
     """A demonstration prior sampled once on 4001 phases (its DMP rollout is the costly part)."""
     grid = np.linspace(0.0, 1.0, 4001)
     return grid, plans.evaluate(json.loads(prior_json), grid * iteration_s)[0]
+
+
+#: the phase grid best plans on (read-only: plans, the tracking-error memory and the tracker share it)
+_PLAN_PHASE = np.linspace(0.0, 1.0, 1001)
+_PLAN_PHASE.flags.writeable = False
 
 
 class Best:
@@ -643,16 +654,45 @@ class Best:
         """
         dims, nb = task.dims, state["n_basis"]
         e = np.array([state["eta"]]) if etas is None else np.asarray(etas, dtype=float)
+        if dims == 1 and nb == 0 and state["prior"] is None:
+            # the minimum-jerk prior in 1-D, p = x0 + L s(phase; eta), one unknown: in closed form
+            # from three weighted sums of the shape s alone (d = x~ - L s with x~ = x - x0),
+            #   S = sum w d^2 = sum w x~^2 - 2 L sum w x~ s + L^2 sum w s^2,
+            #   T = sum w d f = sum w x~ f - L sum w f s
+            x0 = float(task.start[0])
+            if "wxf" not in st:  # (the stacked bins' own sums, once per fit)
+                xt, f1, w = st["x"][:, 0] - x0, st["f"][:, 0], st["w"]
+                st["wxf"] = np.stack([w * xt, w * f1], axis=1)  # (n, 2)
+                st["xx"], st["xf"] = float(np.dot(w * xt, xt)), float(np.dot(w * xt, f1))
+            L = float(task.goal[0]) - x0
+            tau = np.multiply.outer(task.iteration_s / e, st["phase"])  # (g, n), >= 0
+            np.minimum(tau, 1.0, out=tau)
+            s = tau * 6.0  # s = ((6 tau - 15) tau + 10) tau^3  (ilc Eq. (39)), in place
+            s -= 15.0
+            s *= tau
+            s += 10.0
+            s *= tau
+            s *= tau
+            s *= tau
+            P = s @ st["wxf"]  # (g, 2): sum w x~ s, sum w f s
+            np.square(s, out=s)
+            S1 = st["xx"] - 2.0 * L * P[:, 0] + (L * L) * (s @ st["w"])
+            return self._closed_1d(state, st, S1, st["xf"] - L * P[:, 1])
         d = st["x"][None] - self._priors(task, state, st["phase"], e)  # (g, n, dims)
-        if dims == 1 and nb == 0:  # the minimum-jerk prior in 1-D: one unknown, in closed form
+        if dims == 1 and nb == 0:  # one unknown, in closed form
             dw = d[..., 0] * st["w"]
-            S1, T1 = np.sum(dw * d[..., 0], axis=1), dw @ st["f"][:, 0]
-            lam1 = state["prior_weight"] * float(st["w"].sum())
-            k = (lam1 * state["K0"] - T1) / (S1 + lam1 + 1e-9)
-            resid1 = st["fWf"] + 2 * k * T1 + k * k * S1 + lam1 * (k - state["K0"]) ** 2
-            return k[:, None, None], np.zeros((e.shape[0], 0)), resid1
+            return self._closed_1d(state, st, np.sum(dw * d[..., 0], axis=1), dw @ st["f"][:, 0])
         M, b = self._normal(task, state, d, st)
         return self._solve_normal(task, state, M, b, st["fWf"], float(st["w"].sum()))
+
+    @staticmethod
+    def _closed_1d(state, st: dict[str, Any], S1: NDArray[np.float64], T1: NDArray[np.float64]):
+        """The 1-D stiffness from ``S = sum w d^2`` and ``T = sum w d f`` per candidate, with the weak
+        prior ``k ~= K0``: (K (g, 1, 1), zeta (g, 0), residual (g,))."""
+        lam1 = state["prior_weight"] * float(st["w"].sum())
+        k = (lam1 * state["K0"] - T1) / (S1 + lam1 + 1e-9)
+        resid1 = st["fWf"] + 2 * k * T1 + k * k * S1 + lam1 * (k - state["K0"]) ** 2
+        return k[:, None, None], np.zeros((k.shape[0], 0)), resid1
 
     def _normal(self, task: Task, state, d: NDArray[np.float64], st: dict[str, Any]):
         """The normal equations (M (g, p, p), b (g, p)) for the rows of ``st`` with ``d = x - p``."""
@@ -687,16 +727,27 @@ class Best:
         p = M.shape[-1]
         k0 = np.array([state["K0"]] if dims == 1 else [state["K0"], 0.0, state["K0"]])
         lam = state["prior_weight"] * dims * w_sum
-        reg = np.zeros(p)
-        reg[:nk] = lam
+        reg = np.full(p, 1e-9)
+        reg[:nk] += lam
         rhs = b.copy()
         rhs[:, :nk] += lam * k0
-        theta = np.linalg.solve(M + np.diag(reg) + 1e-9 * np.eye(p), rhs[..., None])[..., 0]  # (g, p)
-        Mt = (M @ theta[..., None])[..., 0]
-        resid = fWf - 2 * np.sum(theta * b, axis=1) + np.sum(theta * Mt, axis=1)
-        resid = resid + np.sum(reg[:nk] * (theta[:, :nk] - k0) ** 2, axis=1)
+        theta = None
+        if M.shape[0] == 1:  # one system (a demonstration prior): symmetric positive definite, Cholesky
+            A = M[0].copy()
+            A.flat[:: p + 1] += reg
+            _, sol, info = scipy.linalg.lapack.dposv(A, rhs[0])
+            if info == 0:
+                theta = sol[None]
+        if theta is None:
+            A = M.copy()
+            diag = np.arange(p)
+            A[:, diag, diag] += reg
+            theta = np.linalg.solve(A, rhs[..., None])[..., 0]  # (g, p)
+        # residual = f^T W f - 2 theta.b + theta.M theta + lam |k - k0|^2
+        resid = fWf + np.einsum("gi,gi->g", theta, (M @ theta[..., None])[..., 0] - 2.0 * b)
+        resid += lam * np.einsum("gi,gi->g", theta[:, :nk] - k0, theta[:, :nk] - k0)
         kv = theta[:, :nk]
-        K = kv[:, :, None] if dims == 1 else np.stack([kv[:, [0, 1]], kv[:, [1, 2]]], axis=1)
+        K = kv[:, :, None] if dims == 1 else kv[:, [0, 1, 1, 2]].reshape(-1, 2, 2)
         return K, theta[:, nk:], resid
 
     @staticmethod
@@ -761,18 +812,27 @@ class Best:
             # only refine it (within +-3 %)
             eta, k = float(state["eta"]), None
             if state.get("eta_found"):
-                # first a Newton step on a narrow stencil: with one more iteration of data the
-                # optimum barely moves, and when the step stays inside the stencil it is the answer
+                # Newton steps on narrow stencils: with one more iteration of data the optimum
+                # barely moves. Each stencil m - h, m, m + h gives the parabola's vertex; a vertex
+                # within 2 h of m is the answer, a farther one (a changing tempo moves the optimum
+                # by more) is the next stencil's centre, at most 10 h away and within +-3 % of eta
                 h = 1e-3 * eta
-                grid = np.array([eta - h, eta, eta + h])
-                c = evaluate(grid)
-                curv = c[2] - 2 * c[1] + c[0]
-                if curv > 0 and abs(h * (c[0] - c[2]) / (2 * curv)) <= 2 * h:
-                    v = eta + h * (c[0] - c[2]) / (2 * curv)
-                    if abs(v - eta) >= 1e-5:
-                        evaluate(np.array([v]))
-                    k = 1
-                else:
+                lo, hi = 0.97 * eta, 1.03 * eta
+                m = eta
+                for _ in range(4):
+                    grid = np.array([m - h, m, m + h])
+                    c = evaluate(grid)
+                    curv = c[2] - 2 * c[1] + c[0]
+                    if not curv > 0:
+                        break
+                    step = h * (c[0] - c[2]) / (2 * curv)
+                    if abs(step) <= 2 * h:
+                        if abs(step) >= 1e-5:
+                            evaluate(np.array([m + step]))
+                        k = 1
+                        break
+                    m = min(max(m + max(min(step, 10 * h), -10 * h), lo + h), hi - h)
+                if k is None:
                     grid = np.array([0.97, 1.0, 1.03]) * eta
             else:
                 lo, hi = max(0.2, 0.4 * eta), min(30.0, 2.5 * eta)
@@ -796,7 +856,11 @@ class Best:
         else:
             evaluate(np.array([state["eta"]]))
         _, K, zeta = tried[float(state["eta"])]
-        w_min = float(K[0, 0]) if task.dims == 1 else np.linalg.eigvalsh(K).min()
+        if task.dims == 1:
+            w_min = float(K[0, 0])
+        else:  # the smaller eigenvalue of a symmetric 2 x 2, in closed form
+            k00, k01, k11 = float(K[0, 0]), float(K[0, 1]), float(K[1, 1])
+            w_min = 0.5 * (k00 + k11) - math.hypot(0.5 * (k00 - k11), k01)
         if w_min < 5.0:  # not identified or implausible: keep the prior stiffness
             K = np.eye(task.dims) * state["K0"]
         state["K"] = K.tolist()
@@ -825,8 +889,8 @@ class Best:
         return state["identification"] and state["K"] is None and state["j"] == 0
 
     def plan(self, task: Task, state: dict[str, Any]) -> Plan:
-        n = 1001
-        phase = np.linspace(0.0, 1.0, n)
+        phase = _PLAN_PHASE
+        n = phase.shape[0]
         t = phase * task.iteration_s
         xh = self.intended(task, state, phase)
         ident = self._identifying(state)
@@ -879,8 +943,7 @@ class Best:
         # reference x_r = x* - c_j the handle misses x* by r_j = e_j - c_j; the integral update
         # c_{j+1} = c_j + r_j is c_{j+1} = e_j = (x - x_r)(phi). Positions only: no force noise.
         if not meas.stopped:
-            grid = np.linspace(0.0, 1.0, 1001)
-            e_grid = np.stack([np.interp(grid, ph, e[:, d]) for d in range(task.dims)], axis=1)
+            e_grid = np.stack([np.interp(_PLAN_PHASE, ph, e[:, d]) for d in range(task.dims)], axis=1)
             state["comp"] = e_grid.ravel()
         state["j"] += 1
         return self._fit(task, state)

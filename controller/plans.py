@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from controller import dmp as dmp_mod
 from controller.errors import NumericalError
-from controller.memo import array_key, recall
+from controller.memo import array_key, recall, recall_by_identity
 from controller.minjerk import minimum_jerk_derivatives
 from controller.smoothing import savgol
 
@@ -75,6 +75,20 @@ def samples_plan(phase: NDArray[np.float64], x: NDArray[np.float64], duration_s:
             "duration_s": float(duration_s)}
 
 
+_UNIFORM_MEMO: dict[tuple, Any] = {}
+
+
+def _is_uniform(phase: NDArray[np.float64], h: float) -> bool:
+    """Equally spaced to 1e-9 of the spacing; remembered for a read-only grid (a plan's phase
+    grid is one shared constant)."""
+    def check() -> bool:
+        return float(np.max(np.abs(np.diff(phase) - h))) <= 1e-9 * abs(h)
+
+    if phase.flags.writeable:
+        return check()
+    return bool(recall_by_identity(_UNIFORM_MEMO, (phase,), None, check, 8))
+
+
 def _clamped_spline(phase: NDArray[np.float64], xs: NDArray[np.float64], at: NDArray[np.float64]):
     """The clamped cubic spline through ``(phase, xs)`` (zero end slopes) and its first two
     derivatives at ``at`` (inside ``phase``'s range).
@@ -87,7 +101,7 @@ def _clamped_spline(phase: NDArray[np.float64], xs: NDArray[np.float64], at: NDA
     """
     n = phase.shape[0]
     h = (phase[-1] - phase[0]) / (n - 1)
-    if n < 4 or float(np.max(np.abs(np.diff(phase) - h))) > 1e-9 * h:
+    if n < 4 or not _is_uniform(phase, h):
         spline = scipy.interpolate.CubicSpline(phase, xs, axis=0, bc_type="clamped")
         return spline(at), spline(at, 1), spline(at, 2)
     slopes = np.zeros_like(xs)
