@@ -16,10 +16,15 @@ type-2 phase-locked loop (phase ``phi``, rate ``omega``) follows it:
 
 updated every ``block`` control ticks from the block's mean (the 0.5 N sensor noise averages
 down; ``eps`` keeps the phase coasting where the path is still, at its start and end, where its
-error costs no force). The reference is ``x_r(phi(t))`` with ``v_r = x_r'(phi) omega`` and
-``a_r = x_r''(phi) omega^2``, and the prescribed force is evaluated at the movement's own time
-``phi T``. The loop acts at 100 Hz over a 1 kHz impedance loop, as a real robot's high-level
-controller would.
+error costs no force). The loop acts at 100 Hz over a 1 kHz impedance loop, as a real robot's
+high-level controller would: at each update it sends the low-level loop a setpoint — the
+reference at the current phase with its velocity and acceleration, ``x_r(phi)``,
+``x_r'(phi) omega``, ``x_r''(phi) omega^2``, and the prescribed force at the block's start and
+predicted end (evaluated at the movement's own time ``phi T``) — which the 1 kHz loop runs as a
+constant-acceleration motion with the force linear in between. That is within a micrometre (and
+a tenth of a millinewton) of reading the tables at every tick's phase, and it makes a block's
+input a quadratic in time, whose response is three precomputed columns. In the block where the
+phase reaches its end, every tick reads the tables at its own (clipped) phase.
 """
 
 from __future__ import annotations
@@ -122,9 +127,11 @@ def tracked_reference(
     -------
     x_r, v_r, a_r, f_d : (n_steps, d) arrays, and the phase estimate ``phi`` (n_steps,).
 
-    Each block of ``cfg.block`` ticks is advanced by precomputed affine maps of the exact FOH
-    recursion (its end state and the block's mean handle position), not tick by tick: the same
-    numbers, without a Python loop per tick.
+    The closed loop is linear: the patient's share of its state is propagated once for the
+    whole iteration, and only the reference's share is advanced block by block, by precomputed
+    affine maps of the exact FOH recursion (its end state and the block's mean handle position):
+    the numbers of a tick-by-tick simulation, without a Python loop per tick
+    (``tests/test_controller_tracking.py`` holds that oracle).
     """
     n, d = x_h.shape
     dt = robot.dt
@@ -139,58 +146,25 @@ def tracked_reference(
     m = robot.mass_kg
     ph_lo, ph_hi = float(phase_grid[0]), float(phase_grid[-1])
     w_lo, w_hi = 0.4 / duration_s, 2.5 / duration_s  # the rate's bounds [1/s]
-
-    # What a tick needs, as one table over phase: the reference, its two phase derivatives and (when
-    # tabulated) the law. A law table on a refinement of the phase grid carries the reference
-    # resampled onto it — linear interpolation of a piecewise-linear function on a grid holding all
-    # its knots is the same function — so a single lookup serves both.
-    ref = np.concatenate([x_ref, dxr, ddxr], axis=1)
-    law_lookup = None
-    if force_of_phase is not None and _refines(np.asarray(force_of_phase[0], dtype=float), phase_grid):
-        grid = np.asarray(force_of_phase[0], dtype=float)
-        table = np.concatenate([_lerp_table(phase_grid, ref)(grid), np.asarray(force_of_phase[1], dtype=float)], axis=1)
-    else:
-        grid, table = phase_grid, ref
-        if force_of_phase is not None:
-            law_lookup = _lerp_table(*force_of_phase)
-    tabulated_law = table.shape[1] == 4 * d
-    rows_at = _lerp_table(grid, table)
-    # u = x_r'' + c_d x_r' + k_d x_r + (K x_h + f_tremor - f_d)/m: the reference's part is
-    # rows @ W(omega), with x_r' = x_ref' omega and x_r'' = x_ref'' omega^2 (and -f_d/m from the table)
+    kd, cd = robot.kd, robot.cd
     eye = np.eye(d)
 
-    k_w = np.zeros((table.shape[1], d))  # rows @ W: the position and law columns, fixed ...
-    k_w[:d] = robot.kd * eye
-    if tabulated_law:
-        k_w[3 * d :] = -eye / m
-    v_w, a_w = np.zeros_like(k_w), np.zeros_like(k_w)  # ... and the derivatives', scaled by omega
-    v_w[d : 2 * d] = robot.cd * eye
-    a_w[2 * d : 3 * d] = eye
+    # Tables over phase: the reference with its two phase derivatives, and the law when tabulated
+    ref = np.concatenate([x_ref, dxr, ddxr], axis=1)
+    ref_at = _lerp_table(phase_grid, ref)
+    read_ref = _row_reader(phase_grid, ref)
+    if force_of_phase is not None:
+        law_grid, law_table = (np.asarray(a, dtype=float) for a in force_of_phase)
+        law_at = _lerp_table(law_grid, law_table)
+        read_law = _row_reader(law_grid, law_table)
 
-    # W(omega) = k_w + omega v_w + omega^2 a_w: the three never share a row, so it is the sum's rows
-    # scaled by omega^0, omega^1, omega^2
-    k_all = k_w + v_w + a_w
-    expo = np.zeros(table.shape[1])
-    expo[d : 2 * d], expo[2 * d : 3 * d] = 1.0, 2.0
-
-    def weights(omega: float, moving: bool) -> NDArray[np.float64]:
-        return np.power(omega, expo)[:, None] * k_all if moving else k_w
-
-    # a block's rows before the phase reaches its end, on a uniform grid: the lower row and the
-    # step to the next in one gather (the general lookup clips and serves the last blocks)
-    n_t = grid.shape[0]
-    fast = _uniform(grid)
-    t0_, inv_ht = float(grid[0]), (n_t - 1) / (float(grid[-1]) - float(grid[0]))
-    c_t = table.shape[1]
-    lower_step = np.concatenate([table[:-1], table[1:] - table[:-1]], axis=1)
-
-    def block_rows(ph: NDArray[np.float64]) -> NDArray[np.float64]:
-        pos = ph - t0_
-        pos *= inv_ht
-        i = pos.astype(np.intp)
-        pos -= i
-        ls = lower_step.take(i, axis=0)
-        return ls[:, :c_t] + pos[:, None] * ls[:, c_t:]
+    def law(ph: NDArray[np.float64], omega: float) -> NDArray[np.float64]:
+        """f_d (k, d) at phases ``ph`` (inside the grid) with the rate ``omega``."""
+        if force_of_phase is not None:
+            return law_at(ph)
+        rows = ref_at(ph)
+        moving = (ph < ph_hi)[:, None]
+        return np.asarray(desired_force(ph * duration_s, rows[:, :d], rows[:, d : 2 * d] * (omega * moving)), dtype=float)
 
     # Superposition: the closed loop is linear, so its state is the response to the start state
     # and the patient (which the phase does not change: propagated for the whole iteration at
@@ -207,120 +181,160 @@ def tracked_reference(
     bounds = list(range(0, n - 1, cfg.block)) + [n - 1]
     if len(bounds) < 2:
         bounds = [0, 0]
+    n_blocks = len(bounds) - 1
     k0s, k1s = np.array(bounds[:-1]), np.array(bounds[1:])
     pat_mean = ((csum[k1s + 1] - csum[k0s]) / (k1s - k0s + 1)[:, None]).tolist()
-    n_p = phase_grid.shape[0]
-    h_p = (ph_hi - ph_lo) / (n_p - 1)
-    uniform = _uniform(phase_grid)
-    int_table = np.concatenate([dxh, x_int], axis=1)
-    int_rows = _lerp_table(phase_grid, int_table)
-    int_list = int_table.tolist()
+    read_int = _row_reader(phase_grid, np.concatenate([dxh, x_int], axis=1))
     steps = np.arange(cfg.block + 1) * dt
     maps: dict[tuple[int, bool], tuple] = {}
 
     def block_maps(length: int, first: bool):
-        """(Z, G): [through mean x; end state] of the reference's share = Z z + G u_new, with
-        z = [state; the input at the block's first tick] (a later block) or the state (the first
-        block, whose first input is new)."""
+        """(Z, G, T): [through mean x; end state] of the reference's share is ``Z z + G u_new``,
+        with z = [state; the input at the block's first tick] (a later block) or the state (the
+        first block, whose first input is new); for an input ``c0 + c1 tau + c2 tau^2`` it is
+        ``T [z; c0; c1; c2]``."""
         if (length, first) not in maps:
             A, G, Ms, Mu = _block_maps(sys.phi, sys.g1, sys.g2, length, d)
             s_map, u_map = np.concatenate([through @ Ms, A]), np.concatenate([through @ Mu, G])
             if first:
-                maps[(length, first)] = (s_map, u_map)
+                Z, Gn = s_map, u_map
             else:
-                maps[(length, first)] = (np.concatenate([s_map, u_map[:, :d]], axis=1), u_map[:, d:])
+                Z, Gn = np.concatenate([s_map, u_map[:, :d]], axis=1), u_map[:, d:]
+            tau = steps[: length + 1] if first else steps[1 : length + 1]
+            Gt = Gn.reshape(Gn.shape[0], tau.shape[0], d)
+            T = np.concatenate([Z, *(np.einsum("rtd,t->rd", Gt, tau**p) for p in range(3))], axis=1)
+            maps[(length, first)] = (Z, Gn, T)
         return maps[(length, first)]
 
-    phi_all = np.empty(n)
-    omega_all = np.empty(n)
-    f_law = np.empty((n, d))  # the law per tick, when it is not in the table
-    phi, omega = 0.0, 1.0 / duration_s
-    z = np.zeros(2 * d)  # the reference's share of the state (and, after the first block, its last input)
-    for b in range(len(bounds) - 1):
-        k0, k1 = bounds[b], bounds[b + 1]
-        first = b == 0
-        lo = k0 if first else k0 + 1  # the sample k0 already has its input from the last block
-        length = k1 - k0
-        if phi >= ph_hi and not first:
-            # the phase has reached its end and stays there (it never runs backwards): every later
-            # tick holds the reference's last row, whatever the rate does
-            phi_all[lo:], omega_all[lo:] = ph_hi, omega
-            if not tabulated_law:
-                ph_end = np.full(n - lo, ph_hi)
-                rows = rows_at(ph_end)
-                f_law[lo:] = law_lookup(ph_end) if law_lookup is not None else desired_force(
-                    ph_end * duration_s, rows[:, :d], np.zeros((n - lo, d)))
-            break
-        ph = np.multiply(steps[lo - k0 : length + 1], omega, dtype=np.float64)
-        ph += phi
-        end_reached = float(ph[-1]) >= ph_hi
-        if end_reached:
-            np.minimum(ph, ph_hi, out=ph)
-        rows = block_rows(ph) if fast and not end_reached else rows_at(ph)
-        if tabulated_law:
-            if not end_reached:
-                uref = rows @ weights(omega, True)
-            else:
-                moving = ph < ph_hi
-                uref = np.where(moving[:, None], rows @ weights(omega, True), rows @ weights(omega, False))
-        else:
-            moving = ph < ph_hi
-            xr = rows[:, :d]
-            vr = rows[:, d : 2 * d] * (omega * moving[:, None])
-            fd = law_lookup(ph) if law_lookup is not None else desired_force(ph * duration_s, xr, vr)
-            f_law[lo : k1 + 1] = fd
-            uref = (rows @ weights(omega, True) if not end_reached else
-                    np.where(moving[:, None], rows @ weights(omega, True), rows @ weights(omega, False))) - fd / m
-        phi_all[lo : k1 + 1] = ph
-        omega_all[lo : k1 + 1] = omega
-        if length == 0:
-            break
-        Z, G = block_maps(length, first)
-        both = Z @ z + G @ uref.ravel()  # [through mean x; the end state], the reference's share
-        z = np.concatenate([both[d:], uref[-1]])
-        # the PLL, in floats: the detector's reading against the intended path at the block's mean phase
-        xh_meas = [v + w for v, w in zip(both[:d].tolist(), pat_mean[b], strict=True)]
-        if not end_reached:  # the mean of lo..k1's phases, linear in the tick, and of tick k0's
-            ph_sum = length * phi + omega * dt * (length * (length + 1) // 2) if not first else float(ph.sum())
-        else:
-            ph_sum = float(ph.sum())
-        ph_mid = (ph_sum + (0.0 if first else phi_all[k0])) / (length + 1)
-        if uniform:
-            pos = (ph_mid - ph_lo) / h_p
-            i = min(max(int(pos), 0), n_p - 2)
-            w = min(max(pos - i, 0.0), 1.0)
-            lower, upper = int_list[i], int_list[i + 1]
-            at = [a + w * (c - a) for a, c in zip(lower, upper, strict=True)]
-        else:
-            at = int_rows(np.array([ph_mid]))[0].tolist()
+    def pll(ph_mid: float, xh_meas: list, phi: float, omega: float, tb: float) -> tuple[float, float]:
+        """One update of the type-2 PLL from a block's detector reading at its mean phase."""
+        at = read_int(ph_mid)
         num = sum(at[j] * (xh_meas[j] - at[d + j]) for j in range(d))
         den = sum(at[j] * at[j] for j in range(d))
         delta = num / (den + eps)
-        tb = dt * length
         # the phase never runs backwards, nor faster than 2.5x the plan: a patient's tempo within a
         # movement is bounded, and a bad force reading (a wrong stiffness, a push) cannot send
         # the reference back to the start
         rate = min(max(omega + kp * delta, w_lo), w_hi)
-        phi = min(max(phi + rate * tb, ph_lo), ph_hi)
-        omega = min(max(omega + ki * delta * tb, w_lo), w_hi)
-    # the reference the ticks were given, read once for all of them
-    rows = rows_at(phi_all)
-    moving = (phi_all < ph_hi)[:, None]
-    x_r = rows[:, :d]
-    v_r = rows[:, d : 2 * d] * (omega_all[:, None] * moving)
-    a_r = rows[:, 2 * d : 3 * d] * (omega_all[:, None] ** 2 * moving)
-    f_d = rows[:, 3 * d :] if tabulated_law else f_law
+        return min(max(phi + rate * tb, ph_lo), ph_hi), min(max(omega + ki * delta * tb, w_lo), w_hi)
+
+    x_r, v_r, a_r, f_d = (np.empty((n, d)) for _ in range(4))
+    phi_all = np.empty(n)
+    setpoints: list[tuple] = []  # (lo, k1, k0, phi, omega, tau_l, row, f at the end) per setpoint block
+    phi, omega = 0.0, 1.0 / duration_s
+    z = [0.0] * (2 * d)  # the reference's share of the state (and, after the first block, its last input)
+    prev_end = 0.0  # the phase of the last block's last tick
+    for b in range(n_blocks):
+        k0, k1 = bounds[b], bounds[b + 1]
+        first = b == 0
+        lo = k0 if first else k0 + 1  # the sample k0 already has its input from the last block
+        length = k1 - k0
+        tau_l = dt * length
+        if phi >= ph_hi and not first:
+            # the phase has reached its end and stays there (it never runs backwards): every later
+            # tick holds the reference's last row
+            ph_rest = np.full(n - lo, ph_hi)
+            x_r[lo:], v_r[lo:], a_r[lo:] = ref_at(ph_rest)[:, :d], 0.0, 0.0
+            f_d[lo:], phi_all[lo:] = law(ph_rest, omega), ph_hi
+            break
+        ph_end = phi + omega * tau_l
+        if ph_end < ph_hi:
+            # A setpoint block. At each update the high-level loop sends the low-level one the
+            # reference at the block's start phase with its velocity and acceleration (x, x' omega,
+            # x'' omega^2) and the law at the block's start and (predicted) end; the 1 kHz loop runs
+            # x_r(tau) = x + v tau + a tau^2 / 2 and the law linearly between the two, tau from the
+            # block's start. The input is then a quadratic in tau, c0 + c1 tau + c2 tau^2, and the
+            # block's response is three precomputed columns.
+            row = read_ref(phi)
+            if force_of_phase is not None:
+                f0, f1 = read_law(phi), read_law(ph_end)
+            else:
+                f_ends = law(np.array([phi, ph_end]), omega).tolist()
+                f0, f1 = f_ends[0], f_ends[1]
+            om2 = omega * omega
+            c0, c1, c2 = [], [], []
+            for j in range(d):
+                xj, vj, aj = row[j], row[d + j] * omega, row[2 * d + j] * om2
+                c0.append(aj + cd * vj + kd * xj - f0[j] / m)
+                c1.append(cd * aj + kd * vj - ((f1[j] - f0[j]) / (m * tau_l) if length else 0.0))
+                c2.append(0.5 * kd * aj)
+            setpoints.append((lo, k1, k0, phi, omega, tau_l, row[: 3 * d] + f0, f1))
+            if length == 0:
+                break
+            both = (block_maps(length, first)[2] @ np.array(z + c0 + c1 + c2)).tolist()
+            z = both[d:] + [c0[j] + tau_l * (c1[j] + tau_l * c2[j]) for j in range(d)]
+            if first:  # the mean phase of ticks k0..k1
+                ph_mid = phi + 0.5 * omega * tau_l
+            else:
+                ph_mid = (length * phi + omega * dt * (length * (length + 1) // 2) + prev_end) / (length + 1)
+            prev_end = ph_end
+        else:
+            # the phase reaches its end in this block: tick by tick, each tick's phase clipped
+            ph = np.minimum(phi + omega * steps[lo - k0 : length + 1], ph_hi)
+            rows = ref_at(ph)
+            moving = (ph < ph_hi)[:, None]
+            xr, vr, ar = rows[:, :d], rows[:, d : 2 * d] * (omega * moving), rows[:, 2 * d :] * (omega * omega * moving)
+            fd = law(ph, omega)
+            x_r[lo : k1 + 1], v_r[lo : k1 + 1], a_r[lo : k1 + 1], f_d[lo : k1 + 1] = xr, vr, ar, fd
+            phi_all[lo : k1 + 1] = ph
+            uref = ar + cd * vr + kd * xr - fd / m
+            if length == 0:
+                break
+            Z, Gn, _ = block_maps(length, first)
+            both = (Z @ np.array(z) + Gn @ uref.ravel()).tolist()
+            z = both[d:] + uref[-1].tolist()
+            ph_mid = (float(ph.sum()) + (0.0 if first else prev_end)) / (length + 1)
+            prev_end = float(ph[-1])
+        # the PLL: the detector's reading against the intended path at the block's mean phase
+        xh_meas = [both[j] + pat_mean[b][j] for j in range(d)]
+        phi, omega = pll(ph_mid, xh_meas, phi, omega, tau_l)
+
+    if setpoints:  # the setpoint blocks' ticks, all at once
+        lo_, k1_, k0_, ph0, om, tl, rows_b, f_end = (np.array(c) for c in zip(*setpoints, strict=True))
+        counts = k1_ - lo_ + 1
+        ticks = np.arange(int(counts.sum())) + np.repeat(lo_ - (np.cumsum(counts) - counts), counts)
+        tau = (ticks - np.repeat(k0_, counts)) * dt
+        om_t, tl_t = np.repeat(om, counts)[:, None], np.repeat(np.where(tl > 0, tl, 1.0), counts)[:, None]
+        rows_t, f_end_t = np.repeat(rows_b, counts, axis=0), np.repeat(f_end, counts, axis=0)
+        x, v, a, f0 = rows_t[:, :d], rows_t[:, d : 2 * d] * om_t, rows_t[:, 2 * d : 3 * d] * om_t**2, rows_t[:, 3 * d :]
+        tc = tau[:, None]
+        x_r[ticks] = x + tc * (v + 0.5 * tc * a)
+        v_r[ticks] = v + tc * a
+        a_r[ticks] = a
+        f_d[ticks] = f0 + (f_end_t - f0) * (tc / tl_t)
+        phi_all[ticks] = np.repeat(ph0, counts) + om_t[:, 0] * tau
     return x_r, v_r, a_r, f_d, phi_all
 
 
-def _refines(fine: NDArray[np.float64], coarse: NDArray[np.float64]) -> bool:
-    """Both grids uniform over the same range, and every coarse knot a knot of ``fine``."""
-    nf, nc = fine.shape[0], coarse.shape[0]
-    if nf < 2 or nc < 2 or (nf - 1) % (nc - 1) != 0:
-        return False
-    if abs(float(fine[0]) - float(coarse[0])) > 1e-12 or abs(float(fine[-1]) - float(coarse[-1])) > 1e-12:
-        return False
-    return _uniform(fine) and _uniform(coarse)
+def _row_reader(grid: NDArray[np.float64], table: NDArray[np.float64]):
+    """``read(ph) -> list``: the rows of ``table`` interpolated linearly at one phase (clipped to
+    the grid), as floats — by index arithmetic on a uniform grid, else ``np.interp``."""
+    if _uniform(grid):
+        g0, last = float(grid[0]), grid.shape[0] - 2
+        inv_h = (grid.shape[0] - 1) / (float(grid[-1]) - g0)
+        k = table.shape[1]
+        if table.shape[0] * k <= 20000:  # a small table as one flat list of floats (a large one row by row)
+            flat = table.ravel().tolist()
+
+            def read_small(ph: float) -> list:
+                pos = (ph - g0) * inv_h
+                i = min(max(int(pos), 0), last)
+                w = min(max(pos - i, 0.0), 1.0)
+                a = i * k
+                return [flat[a + j] + w * (flat[a + k + j] - flat[a + j]) for j in range(k)]
+
+            return read_small
+
+        def read(ph: float) -> list:
+            pos = (ph - g0) * inv_h
+            i = min(max(int(pos), 0), last)
+            w = min(max(pos - i, 0.0), 1.0)
+            lower, upper = table[i : i + 2].tolist()
+            return [lower[j] + w * (upper[j] - lower[j]) for j in range(k)]
+
+        return read
+    lookup = _lerp_table(grid, table)
+    return lambda ph: lookup(np.array([ph]))[0].tolist()
 
 
 def _uniform(grid: NDArray[np.float64]) -> bool:

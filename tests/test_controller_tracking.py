@@ -1,11 +1,14 @@
 """controller.tracking: the block-affine phase tracker against a tick-by-tick oracle.
 
-Oracle: the same type-2 PLL written plainly — each block's ten ticks propagated one FOH step at a
-time (``s_{k+1} = Phi s_k + G1 u_k + G2 (u_{k+1} - u_k)``), the sensor read tick by tick, the law
-``desired_force`` called every block, every table read by ``np.interp``. The product's tracker
-advances a block by precomputed affine maps and reads tables by index arithmetic; both must
-produce the same reference, law and phase to rounding (and, with the law tabulated at four
-phases per tick, the same law to well under a micronewton).
+Oracle: the same type-2 PLL written plainly — each block's ten ticks given their reference one by
+one (a setpoint block's constant-acceleration motion from the block's start phase, or, in the
+block where the phase reaches its end, the tables read at each tick's clipped phase), propagated
+one FOH step at a time (``s_{k+1} = Phi s_k + G1 u_k + G2 (u_{k+1} - u_k)``), the sensor read tick
+by tick, the law ``desired_force`` called every block, every table read by ``np.interp``. The
+product's tracker superposes the patient's share, advances a block by precomputed affine maps
+(three columns for a setpoint block's quadratic input) and reads tables by index arithmetic;
+both must produce the same reference, law and phase to rounding (and, with the law tabulated at
+four phases per tick, the same law to well under a micronewton).
 """
 
 from __future__ import annotations
@@ -43,12 +46,26 @@ def _oracle(robot, phase_grid, x_ref, x_int, k_est, T, desired_force, t, x_h, f_
         lo = k0 if first else k0 + 1
         k1 = min(n - 1, k0 + cfg.block)
         ticks = np.arange(lo, k1 + 1)
-        ph = np.clip(phi + omega * dt * (ticks - k0), phase_grid[0], phase_grid[-1])
-        moving = (ph < phase_grid[-1])[:, None]
-        xr = interp(ph, x_ref)
-        vr = interp(ph, dxr) * omega * moving
-        ar = interp(ph, ddxr) * omega**2 * moving
-        fd = desired_force(ph * T, xr, vr)
+        tau = dt * (ticks - k0)
+        tau_l = dt * (k1 - k0)
+        if phi + omega * tau_l < phase_grid[-1]:
+            # a setpoint block: the reference at the block's start phase with its velocity and
+            # acceleration, run as a constant-acceleration motion; the law linear between its
+            # values at the block's start and predicted end
+            ends = np.array([phi, phi + omega * tau_l])
+            f_ends = desired_force(ends * T, interp(ends, x_ref), interp(ends, dxr) * omega)
+            x, v, a = (interp(ends[:1], arr)[0] * omega**p for p, arr in enumerate((x_ref, dxr, ddxr)))
+            tc = tau[:, None]
+            ph = phi + omega * tau
+            xr, vr, ar = x + v * tc + 0.5 * a * tc**2, v + a * tc, np.repeat(a[None], tau.shape[0], axis=0)
+            fd = f_ends[0] + (f_ends[1] - f_ends[0]) * (tc / tau_l if tau_l > 0 else 0.0 * tc)
+        else:  # the phase reaches its end in this block: each tick reads the tables at its clipped phase
+            ph = np.clip(phi + omega * tau, phase_grid[0], phase_grid[-1])
+            moving = (ph < phase_grid[-1])[:, None]
+            xr = interp(ph, x_ref)
+            vr = interp(ph, dxr) * omega * moving
+            ar = interp(ph, ddxr) * omega**2 * moving
+            fd = desired_force(ph * T, xr, vr)
         phi_all[ticks] = ph
         out["x_r"][ticks], out["v_r"][ticks], out["a_r"][ticks], out["f_d"][ticks] = xr, vr, ar, fd
         out["u"][ticks] = ar + robot.cd * vr + robot.kd * xr + (x_h[ticks] @ k_true.T + f_tremor[ticks] - fd) / robot.mass_kg
@@ -124,3 +141,16 @@ def test_tracker_on_a_non_uniform_phase_grid_equals_the_oracle() -> None:
     got = tracked_reference(*args)
     for g, w in zip(got, want, strict=True):
         np.testing.assert_allclose(g, w, rtol=0, atol=1e-9 * max(1.0, float(np.abs(w).max())))
+
+
+def test_setpoint_blocks_follow_the_table_read_at_each_ticks_phase() -> None:
+    """A setpoint block's constant-acceleration motion (and its law, linear between the block's
+    ends) stays within micrometres (and millinewtons) of the tables read at each tick's phase:
+    what sending the low-level loop one setpoint per 10 ms block costs."""
+    for dims, speed, seed in ((1, 1.2, 0), (2, 0.85, 1)):
+        args, law, T = _case(dims, speed, seed)
+        x_r, _, _, f_d, phi = tracked_reference(*args)
+        phase_grid, x_ref = args[1], args[2]
+        table = np.stack([np.interp(phi, phase_grid, x_ref[:, j]) for j in range(dims)], axis=1)
+        assert float(np.max(np.abs(x_r - table))) < 2e-6
+        assert float(np.max(np.abs(f_d - law(phi * T, None, None)))) < 5e-4
