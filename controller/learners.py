@@ -484,6 +484,35 @@ def _gauss_basis(phase: NDArray[np.float64], n: int) -> NDArray[np.float64]:
     return g * (1.0 - np.exp(-((ph / (0.5 * width)) ** 2)))  # the hand starts where it starts
 
 
+def _start_taper(phase: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    """The start anchor's weight (n_steps,): 1 at phase 0, 0 from about one basis width on.
+
+    With ``n >= 11`` it is the complement of :func:`_gauss_basis`'s gate, so prior + anchor +
+    basis can be any smooth path that leaves from the handle's measured start; with fewer basis
+    functions the anchor still fades within a tenth of the movement."""
+    width = 1.0 / max(n - 1, 10)
+    ph = np.clip(phase, 0.0, 1.0)
+    return np.exp(-((ph / (0.5 * width)) ** 2))
+
+
+def _probe(phase: NDArray[np.float64], dims: int, n_basis: int, amplitude_m: float) -> NDArray[np.float64]:
+    """The identification probe added to iteration 1's reference, shape (n_steps, dims) [m].
+
+    A sinusoid of ``max(6, ceil(0.65 n_basis))`` periods per movement (13 with 20 basis functions:
+    the phase basis, centres 1 / (n_basis - 1) apart, resolves fewer than n_basis / 2 periods, so
+    the probe lies outside its span and ``f_h = -K (x - p) + B zeta`` separates K from the path's
+    correction), windowed by ``sin^4(pi phi)`` so it is still at the start and the end (the handle
+    may rest on the plate's edge), and circular in 2-D (sine along x, cosine along y) so all three
+    entries of a symmetric K are excited. Its peak is ``amplitude_m``."""
+    if amplitude_m <= 0:
+        return np.zeros((phase.shape[0], dims))
+    cycles = max(6, math.ceil(0.65 * n_basis))
+    ph = np.clip(phase, 0.0, 1.0)
+    arg = 2.0 * np.pi * cycles * ph
+    waves = np.stack([np.sin(arg), np.cos(arg)], axis=1)[:, :dims]
+    return amplitude_m * np.sin(np.pi * ph)[:, None] ** 4 * waves
+
+
 #: per dimension count, E[a] (dims, nk): f_a = -(d @ E[a]) @ k for the unknowns k of a symmetric K
 _K_MAPS = {
     1: np.array([[[1.0]]]),
@@ -532,7 +561,7 @@ class Best:
 
     method = "best"
     OPTIONS = {"n_basis", "stiffness_prior", "prior_weight", "eta0", "identification", "n_bins",
-               "phase_tracking", "memory"}
+               "phase_tracking", "memory", "probe_m"}
 
     def init(self, task: Task, options: dict[str, Any]) -> dict[str, Any]:
         _known_options(options, self.OPTIONS, self.method)
@@ -546,6 +575,8 @@ class Best:
             "n_bins": int(_opt(options, "n_bins", 400, lo=20, hi=5000)),
             "phase_tracking": bool(_opt(options, "phase_tracking", True)),
             "memory": int(_opt(options, "memory", 6, lo=2, hi=100)),
+            # the identification probe's peak [m] (0: none); bounded so it stays a few millimetres
+            "probe_m": float(_opt(options, "probe_m", 0.002, lo=0, hi=0.005)),
             "data": [],
             "K": None, "zeta": None,
             "eta": float(_opt(options, "eta0", task.duration_s, lo=0.2, hi=30)),
@@ -580,6 +611,22 @@ class Best:
         shape = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))  # 10 tau^3 - 15 tau^4 + 6 tau^5
         x0, xf = np.asarray(task.start, dtype=float), np.asarray(task.goal, dtype=float)
         return x0 + shape[:, :, None] * (xf - x0)
+
+    def _anchor(self, task: Task, state, phase: NDArray[np.float64], x0) -> NDArray[np.float64]:
+        """The start anchor (n, dims) [m]: ``(x0 - p(0)) s(phi)`` moves the prior's start onto the
+        handle's measured start ``x0`` (a hand at rest there, ``f_h = 0``, intends to be there) and
+        fades within a basis width (:func:`_start_taper`). A demonstration prior starts where the
+        demonstrations' average starts, which may be millimetres off this patient's hand."""
+        if x0 is None:
+            return np.zeros((phase.shape[0], task.dims))
+        p0 = self._prior(task, state, np.zeros(1))[0]  # (the minimum-jerk prior starts at task.start for every eta)
+        return np.multiply.outer(_start_taper(phase, state["n_basis"]), np.asarray(x0, dtype=float) - p0)
+
+    def _anchored_x(self, task: Task, state, entry: dict[str, Any]) -> NDArray[np.float64]:
+        """A stored iteration's binned handle position less its start anchor, (n, dims) [m]: the fit's
+        ``x - p`` is then ``x - (p + anchor)`` (an entry saved before anchors has none)."""
+        x = np.asarray(entry["x"], dtype=float)
+        return x - self._anchor(task, state, np.asarray(entry["phase"], dtype=float), entry.get("x0"))
 
     @staticmethod
     def _stacked(state, n_basis: int) -> dict[str, Any]:
@@ -619,7 +666,7 @@ class Best:
 
         def compute() -> tuple:
             WB, BWB, BWf, fWf = self._entry_products(entry, state["n_basis"])
-            x, w = np.asarray(entry["x"], dtype=float), np.asarray(entry["w"], dtype=float)
+            x, w = self._anchored_x(task, state, entry), np.asarray(entry["w"], dtype=float)
             st = {"x": x, "f": np.asarray(entry["f"], dtype=float), "w": w, "WB": WB, "BWB": BWB, "BWf": BWf}
             d = (x - self._prior(task, state, np.asarray(ph, dtype=float)))[None]
             M, b = self._normal(task, state, d, st)
@@ -739,6 +786,8 @@ class Best:
         state = dict(state)
         # every stored bin at once (the eta search re-reads the prior on all of them)
         stacked: dict[str, Any] = self._stacked(state, state["n_basis"]) if state["prior"] is None else {}
+        if stacked:  # each iteration's rows relative to its own start anchor
+            stacked["x"] = np.concatenate([self._anchored_x(task, state, it) for it in state["data"]])
         tried: dict[float, tuple[float, NDArray[np.float64], NDArray[np.float64]]] = {}
 
         def evaluate(etas: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -804,8 +853,9 @@ class Best:
         return state
 
     def intended(self, task: Task, state, phase: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The estimated intended path x_h^(phi) [m], (n, dims)."""
-        x = self._prior(task, state, phase)
+        """The estimated intended path x_h^(phi) [m], (n, dims), from where the handle last started
+        (before any iteration: the task's start)."""
+        x = self._prior(task, state, phase) + self._anchor(task, state, phase, state.get("x0", task.start))
         nb = state["n_basis"]
         if state["zeta"] is None or nb == 0:
             return x
@@ -833,6 +883,10 @@ class Best:
         K = np.asarray(state["K"]) if state["K"] is not None else np.eye(task.dims) * state["K0"]
         Kinv = np.linalg.inv(K)
         x = xh.copy()
+        if ident:
+            # a small known perturbation the phase basis cannot express, so that iteration 1 alone
+            # identifies K (without it x - p lies in the basis' span and K is not identifiable)
+            x = x + _probe(phase, task.dims, state["n_basis"], state.get("probe_m", 0.0))
         if not ident and task.prescription.active:
             # x_r = x_h^ - K^-1 f_d(x_r)   (Eq. (17)); read on the task's nominal path, f_d does not
             # depend on x_r and one step solves it, otherwise a fixed-point iteration
@@ -868,11 +922,13 @@ class Best:
         n_bins = min(state["n_bins"], meas.t.shape[0])
         ph, (x, f, e), w = _bin_average(phase, [meas.x, meas.f_h, meas.x - meas.x_r], n_bins)
         # arrays in memory; the saved state is JSON (SessionRun.learner_state)
-        entry = {"phase": ph, "x": x, "f": f, "w": w / w.sum()}
+        x0 = np.asarray(meas.x[0], dtype=float)  # where the handle started (at rest: where the hand meant to be)
+        entry = {"phase": ph, "x": x, "f": f, "w": w / w.sum(), "x0": x0}
         # the newest ``memory`` iterations: enough to average the noise, and the state (and so a
         # saved session) stays bounded in size
         state["data"] = (state["data"] + [entry])[-state.get("memory", 6) :]
         state["durations"] = state.get("durations", []) + [T]
+        state["x0"] = x0  # the next iteration's reference leaves from here
         # Tracking-error ILC: the overdamped impedance loop (poles near -1.5 and -2000 1/s) cannot
         # follow a reference whose acceleration is unbounded (a d^0.2 law at the start), and the
         # error it leaves decays over the whole movement; it repeats, so it is learned. With the
@@ -880,7 +936,12 @@ class Best:
         # c_{j+1} = c_j + r_j is c_{j+1} = e_j = (x - x_r)(phi). Positions only: no force noise.
         if not meas.stopped:
             grid = np.linspace(0.0, 1.0, 1001)
-            e_grid = np.stack([np.interp(grid, ph, e[:, d]) for d in range(task.dims)], axis=1)
+            # read at phase 0 from the first sample, not the first bin: the error there is the
+            # handle's start against the reference's, which the next plan shares; extrapolated from
+            # the bin a few milliseconds in it would grow by the reference's rise every iteration
+            ph_e = np.concatenate([[0.0], ph])
+            e_e = np.concatenate([(meas.x[0] - meas.x_r[0])[None], e])
+            e_grid = np.stack([np.interp(grid, ph_e, e_e[:, d]) for d in range(task.dims)], axis=1)
             state["comp"] = e_grid.ravel()
         state["j"] += 1
         return self._fit(task, state)
