@@ -31,6 +31,7 @@ from controller import plans
 from controller.adam import AdamConfig, AdamState, adam_init, adam_step
 from controller.errors import InputError, UnknownMethodError
 from controller.forces import Prescription
+from controller.hman import clamp_to_workspace
 from controller.memo import array_key, recall, recall_by_identity
 from controller.minjerk import minimum_jerk
 from controller.rls import RLSState, poly_features, poly_gradient, rls_init, rls_update
@@ -153,12 +154,13 @@ def _known_options(options: dict[str, Any], allowed: set[str], method: str) -> N
         raise InputError(f"learner.options.{unknown[0]}", f"is not an option of {method}; options: {sorted(allowed)}")
 
 
-def _demo_dmp(task: Task, n_basis: int, alpha: float, beta: float, c: float) -> dmp_mod.DMPModel:
+def _demo_dmp(task: Task, n_basis: int, alpha: float, beta: float, c: float,
+              tau: float | None = None) -> dmp_mod.DMPModel:
     if not task.demonstrations:
         raise InputError("demonstrations", "this method needs at least one demonstration")
     ts = [d[0] for d in task.demonstrations]
     xs = [d[1] for d in task.demonstrations]
-    return dmp_mod.fit(ts, xs, n_basis=n_basis, alpha=alpha, beta=beta, c=c)
+    return dmp_mod.fit(ts, xs, n_basis=n_basis, alpha=alpha, beta=beta, c=c, tau=tau)
 
 
 def _prior_path(task: Task, t: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -501,16 +503,21 @@ def _probe(phase: NDArray[np.float64], dims: int, n_basis: int, amplitude_m: flo
     A sinusoid of ``max(6, ceil(0.65 n_basis))`` periods per movement (13 with 20 basis functions:
     the phase basis, centres 1 / (n_basis - 1) apart, resolves fewer than n_basis / 2 periods, so
     the probe lies outside its span and ``f_h = -K (x - p) + B zeta`` separates K from the path's
-    correction), windowed by ``sin^4(pi phi)`` so it is still at the start and the end (the handle
-    may rest on the plate's edge), and circular in 2-D (sine along x, cosine along y) so all three
-    entries of a symmetric K are excited. Its peak is ``amplitude_m``."""
+    correction), and circular in 2-D (sine along x, cosine along y) so all three entries of a
+    symmetric K are excited. Its peak is ``amplitude_m``. The window is flat over the middle half
+    (the estimate's variance falls with the probe's energy) and rises over the first and last
+    quarter as a minimum-jerk shape, ``~ 64 phi^3`` at the start: a reach that leaves from rest,
+    ``~ 10 phi^3`` of its length, outruns the probe's backward swings, so a handle resting on the
+    plate's edge is not pushed off it."""
     if amplitude_m <= 0:
         return np.zeros((phase.shape[0], dims))
     cycles = max(6, math.ceil(0.65 * n_basis))
     ph = np.clip(phase, 0.0, 1.0)
+    u = np.clip(np.minimum(ph, 1.0 - ph) / 0.25, 0.0, 1.0)
+    window = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))  # minimum-jerk rise (ilc Eq. (39))
     arg = 2.0 * np.pi * cycles * ph
     waves = np.stack([np.sin(arg), np.cos(arg)], axis=1)[:, :dims]
-    return amplitude_m * np.sin(np.pi * ph)[:, None] ** 4 * waves
+    return amplitude_m * window[:, None] * waves
 
 
 #: per dimension count, E[a] (dims, nk): f_a = -(d @ E[a]) @ k for the unknowns k of a symmetric K
@@ -582,7 +589,10 @@ class Best:
             "eta": float(_opt(options, "eta0", task.duration_s, lo=0.2, hi=30)),
         }
         if has_demos:
-            state["prior"] = {"kind": "dmp", "model": _demo_dmp(task, 30, 25.0, 6.25, 4.94).to_dict()}
+            # the demonstrations time-normalised to the task's own duration (the movement this
+            # patient is asked to make), not to their mean: a demonstration at another tempo would
+            # otherwise pull the prior's tempo away from the patient's
+            state["prior"] = {"kind": "dmp", "model": _demo_dmp(task, 30, 25.0, 6.25, 4.94, task.duration_s).to_dict()}
         else:
             state["prior"] = None
         return state
@@ -621,6 +631,12 @@ class Best:
             return np.zeros((phase.shape[0], task.dims))
         p0 = self._prior(task, state, np.zeros(1))[0]  # (the minimum-jerk prior starts at task.start for every eta)
         return np.multiply.outer(_start_taper(phase, state["n_basis"]), np.asarray(x0, dtype=float) - p0)
+
+    @staticmethod
+    def _x0(task: Task, state) -> NDArray[np.float64]:
+        """Where the next iteration's handle starts [m], (dims,): where the last one started (a
+        patient returns to the same rest), before any iteration the task's start."""
+        return np.asarray(state.get("x0", task.start), dtype=float)
 
     def _anchored_x(self, task: Task, state, entry: dict[str, Any]) -> NDArray[np.float64]:
         """A stored iteration's binned handle position less its start anchor, (n, dims) [m]: the fit's
@@ -855,7 +871,7 @@ class Best:
     def intended(self, task: Task, state, phase: NDArray[np.float64]) -> NDArray[np.float64]:
         """The estimated intended path x_h^(phi) [m], (n, dims), from where the handle last started
         (before any iteration: the task's start)."""
-        x = self._prior(task, state, phase) + self._anchor(task, state, phase, state.get("x0", task.start))
+        x = self._prior(task, state, phase) + self._anchor(task, state, phase, self._x0(task, state))
         nb = state["n_basis"]
         if state["zeta"] is None or nb == 0:
             return x
@@ -897,6 +913,14 @@ class Best:
                     v = np.gradient(x, t, axis=0)
                     f = task.desired_force(t, x, v, True)
                     x = xh - f @ Kinv.T
+        # The handle's target stays on the plate (less the reference's margin) and leaves from where
+        # the handle starts. The handle's initial state is given: a target that starts elsewhere
+        # leaves an error at phase 0 that no reference removes (the loop's slow pole, ~k_d / c_d,
+        # keeps it for the whole movement), and the tracking-error ILC below would integrate it
+        # every iteration (a 1-D constant law, f_d(0) != 0, walked the reference's start off to the
+        # plate's edge). Here x_h^ already starts at x0, and with f_d(0) = 0 this is a no-op.
+        x = clamp_to_workspace(x)
+        x = x + np.multiply.outer(_start_taper(phase, state["n_basis"]), self._x0(task, state) - x[0])
         params: dict[str, Any] = {"stiffness_n_per_m": K.tolist() if task.dims == 2 else float(K[0, 0])}
         if task.dims == 1:
             params["gain_m_per_n"] = -1.0 / float(K[0, 0])
