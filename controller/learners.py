@@ -504,16 +504,17 @@ def _probe(phase: NDArray[np.float64], dims: int, n_basis: int, amplitude_m: flo
     the phase basis, centres 1 / (n_basis - 1) apart, resolves fewer than n_basis / 2 periods, so
     the probe lies outside its span and ``f_h = -K (x - p) + B zeta`` separates K from the path's
     correction), and circular in 2-D (sine along x, cosine along y) so all three entries of a
-    symmetric K are excited. Its peak is ``amplitude_m``. The window is flat over the middle half
+    symmetric K are excited. Its peak is ``amplitude_m``. The window is flat over the middle third
     (the estimate's variance falls with the probe's energy) and rises over the first and last
-    quarter as a minimum-jerk shape, ``~ 64 phi^3`` at the start: a reach that leaves from rest,
-    ``~ 10 phi^3`` of its length, outruns the probe's backward swings, so a handle resting on the
-    plate's edge is not pushed off it."""
+    third as a minimum-jerk shape, ``<= 270 phi^3`` at the start: a reach from rest, ``~ 10 phi^3``
+    of its length ``L``, outruns the probe's backward swings when ``L >= 27 amplitude_m`` (5.4 cm
+    at 2 mm), so a hand resting on the plate's edge is not pulled off it (and the plan clamps the
+    target to the plate whatever the reach)."""
     if amplitude_m <= 0:
         return np.zeros((phase.shape[0], dims))
     cycles = max(6, math.ceil(0.65 * n_basis))
     ph = np.clip(phase, 0.0, 1.0)
-    u = np.clip(np.minimum(ph, 1.0 - ph) / 0.25, 0.0, 1.0)
+    u = np.clip(3.0 * np.minimum(ph, 1.0 - ph), 0.0, 1.0)
     window = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))  # minimum-jerk rise (ilc Eq. (39))
     arg = 2.0 * np.pi * cycles * ph
     waves = np.stack([np.sin(arg), np.cos(arg)], axis=1)[:, :dims]
