@@ -623,15 +623,27 @@ class Best:
         x0, xf = np.asarray(task.start, dtype=float), np.asarray(task.goal, dtype=float)
         return x0 + shape[:, :, None] * (xf - x0)
 
-    def _anchor(self, task: Task, state, phase: NDArray[np.float64], x0) -> NDArray[np.float64]:
-        """The start anchor (n, dims) [m]: ``(x0 - p(0)) s(phi)`` moves the prior's start onto the
-        handle's measured start ``x0`` (a hand at rest there, ``f_h = 0``, intends to be there) and
-        fades within a basis width (:func:`_start_taper`). A demonstration prior starts where the
-        demonstrations' average starts, which may be millimetres off this patient's hand."""
+    def _start_offset(self, task: Task, state, x0) -> NDArray[np.float64] | None:
+        """``x0 - p(0)`` (dims,) [m], or None when the prior starts at ``x0`` (or ``x0`` is unknown).
+
+        The start anchor ``(x0 - p(0)) s(phi)`` moves the prior's start onto the handle's measured
+        start ``x0`` (a hand at rest there, ``f_h = 0``, intends to be there) and fades within a
+        basis width (:func:`_start_taper`). A demonstration prior starts where the demonstrations'
+        average starts, which may be millimetres off this patient's hand; the minimum-jerk prior
+        starts at the task's start for every duration."""
         if x0 is None:
-            return np.zeros((phase.shape[0], task.dims))
-        p0 = self._prior(task, state, np.zeros(1))[0]  # (the minimum-jerk prior starts at task.start for every eta)
-        return np.multiply.outer(_start_taper(phase, state["n_basis"]), np.asarray(x0, dtype=float) - p0)
+            return None
+        if state["prior"] is None:
+            p0 = np.asarray(task.start, dtype=float)
+        else:
+            p0 = self._prior_samples(state["prior"], task.iteration_s)[1][0]
+        off = np.asarray(x0, dtype=float) - p0
+        return off if off.any() else None
+
+    def _taper(self, phase: NDArray[np.float64], nb: int) -> NDArray[np.float64]:
+        """:func:`_start_taper`, remembered for the plan's phase grid."""
+        return recall(self.__dict__.setdefault("_taper_memo", {}), (array_key(phase), nb),
+                      lambda: _start_taper(phase, nb), 8)
 
     @staticmethod
     def _x0(task: Task, state) -> NDArray[np.float64]:
@@ -643,7 +655,10 @@ class Best:
         """A stored iteration's binned handle position less its start anchor, (n, dims) [m]: the fit's
         ``x - p`` is then ``x - (p + anchor)`` (an entry saved before anchors has none)."""
         x = np.asarray(entry["x"], dtype=float)
-        return x - self._anchor(task, state, np.asarray(entry["phase"], dtype=float), entry.get("x0"))
+        off = self._start_offset(task, state, entry.get("x0"))
+        if off is None:
+            return x
+        return x - np.multiply.outer(_start_taper(np.asarray(entry["phase"], dtype=float), state["n_basis"]), off)
 
     @staticmethod
     def _stacked(state, n_basis: int) -> dict[str, Any]:
@@ -803,7 +818,8 @@ class Best:
         state = dict(state)
         # every stored bin at once (the eta search re-reads the prior on all of them)
         stacked: dict[str, Any] = self._stacked(state, state["n_basis"]) if state["prior"] is None else {}
-        if stacked:  # each iteration's rows relative to its own start anchor
+        if stacked and any(self._start_offset(task, state, it.get("x0")) is not None for it in state["data"]):
+            # each iteration's rows relative to its own start anchor
             stacked["x"] = np.concatenate([self._anchored_x(task, state, it) for it in state["data"]])
         tried: dict[float, tuple[float, NDArray[np.float64], NDArray[np.float64]]] = {}
 
@@ -872,7 +888,10 @@ class Best:
     def intended(self, task: Task, state, phase: NDArray[np.float64]) -> NDArray[np.float64]:
         """The estimated intended path x_h^(phi) [m], (n, dims), from where the handle last started
         (before any iteration: the task's start)."""
-        x = self._prior(task, state, phase) + self._anchor(task, state, phase, self._x0(task, state))
+        x = self._prior(task, state, phase)
+        off = self._start_offset(task, state, self._x0(task, state))
+        if off is not None:
+            x = x + np.multiply.outer(self._taper(phase, state["n_basis"]), off)
         nb = state["n_basis"]
         if state["zeta"] is None or nb == 0:
             return x
@@ -921,7 +940,9 @@ class Best:
         # every iteration (a 1-D constant law, f_d(0) != 0, walked the reference's start off to the
         # plate's edge). Here x_h^ already starts at x0, and with f_d(0) = 0 this is a no-op.
         x = clamp_to_workspace(x)
-        x = x + np.multiply.outer(_start_taper(phase, state["n_basis"]), self._x0(task, state) - x[0])
+        d0 = self._x0(task, state) - x[0]
+        if d0.any():
+            x = x + np.multiply.outer(self._taper(phase, state["n_basis"]), d0)
         params: dict[str, Any] = {"stiffness_n_per_m": K.tolist() if task.dims == 2 else float(K[0, 0])}
         if task.dims == 1:
             params["gain_m_per_n"] = -1.0 / float(K[0, 0])
