@@ -9,7 +9,8 @@ from numpy.typing import NDArray
 
 from controller.errors import InputError, ShapeError, TimeGridError
 
-__all__ = ["as_time", "as_positions", "check_trajectory", "number", "MIN_TRAJECTORY_S", "MIN_SAMPLES"]
+__all__ = ["as_time", "as_positions", "check_trajectory", "check_demonstration", "demonstration_consistency", "number",
+           "MIN_TRAJECTORY_S", "MIN_SAMPLES"]
 
 MIN_TRAJECTORY_S = 0.2
 MIN_SAMPLES = 20
@@ -88,3 +89,100 @@ def check_trajectory(t_s: Any, x_m: Any, *, field: str = "demonstration", dims: 
         k = int(np.argmax(~inside))
         raise InputError(f"{field}.x_m", f"sample {k} {x[k].tolist()} lies outside the 342 x 330 mm workspace")
     return t, x
+
+
+#: one demonstrated movement lasts at most this long [s] (a longer one is not one movement: times in ms?)
+MAX_DEMONSTRATION_S = 60.0
+#: the handle's speed limit (``RobotParams.max_speed_m_s``, the safety supervisor's) [m/s]
+MAX_DEMONSTRATION_SPEED_M_S = 1.5
+#: a start or goal this far from the others' (median) is marked [m], unless they scatter more
+DEMONSTRATION_POSITION_TOL_M = 0.01
+#: a duration this many times longer or shorter than the others' (median) is marked
+DEMONSTRATION_DURATION_RATIO = 1.3
+
+
+def check_demonstration(t: NDArray[np.float64], x: NDArray[np.float64], *, field: str = "demonstration",
+                        max_speed_m_s: float = MAX_DEMONSTRATION_SPEED_M_S) -> None:
+    """Reject a trajectory no arm on the H-MAN can have made (after :func:`check_trajectory`).
+
+    ``t`` (n,) [s], ``x`` (n, dims) [m]. Raises an error naming ``{field}.t_s`` when it lasts
+    longer than :data:`MAX_DEMONSTRATION_S` (one movement, not a minute of them), or
+    ``{field}.x_m`` when it moves faster than the handle may (:data:`MAX_DEMONSTRATION_SPEED_M_S`),
+    the speed read over 20 ms steps (or the sampling interval, if coarser) so that one sample's
+    jitter is not taken for a speed.
+    """
+    duration = float(t[-1] - t[0])
+    if duration > MAX_DEMONSTRATION_S:
+        raise TimeGridError(f"{field}.t_s", f"lasts {duration:.1f} s; one movement lasts at most "
+                            f"{MAX_DEMONSTRATION_S:.0f} s (are the times in milliseconds?)")
+    h = max(0.02, float(np.median(np.diff(t))))
+    grid = np.append(np.arange(t[0], t[-1], h), t[-1])
+    xs = np.stack([np.interp(grid, t, x[:, d]) for d in range(x.shape[1])], axis=1)
+    dt = np.diff(grid)
+    ok = dt > 1e-9
+    speed = np.linalg.norm(np.diff(xs, axis=0)[ok], axis=1) / dt[ok]
+    if speed.size and float(speed.max()) > max_speed_m_s:
+        k = int(np.argmax(speed))
+        raise InputError(f"{field}.x_m", f"moves at {speed[k]:.2f} m/s near t = {grid[:-1][ok][k] - t[0]:.2f} s; "
+                         f"the handle moves at most {max_speed_m_s:g} m/s")
+
+
+def demonstration_consistency(t: NDArray[np.float64], x: NDArray[np.float64], others: list | tuple, *,
+                              reference: tuple | None = None) -> list[dict[str, Any]]:
+    """Where a demonstration disagrees markedly with the patient's others: its start, goal, duration.
+
+    Parameters
+    ----------
+    t, x : the demonstration, (n,) [s] and (n, dims) [m].
+    others : the patient's other demonstrations, ``[(t (m,), x (m, dims)), ...]``.
+    reference : ``(start (dims,) [m], goal (dims,) [m], duration [s])`` to compare with when there
+        are no others (the patient's profile), or None.
+
+    Returns
+    -------
+    ``[{field, message, value, reference}, ...]`` for ``start_m``, ``goal_m`` (more than
+    :data:`DEMONSTRATION_POSITION_TOL_M` from the others' median, or three times their own median
+    scatter if that is larger) and ``duration_s`` (more than :data:`DEMONSTRATION_DURATION_RATIO`
+    times longer or shorter than their median, or twice their median scatter in log-ratio); empty when
+    it agrees. Advisory: a learner built on demonstrations averages them, and one that starts
+    elsewhere or at another tempo pulls the average away from how this patient moves.
+    """
+    start, goal, duration = x[0], x[-1], float(t[-1] - t[0])
+    if others:
+        starts = np.stack([np.asarray(o[1], dtype=float)[0] for o in others])
+        goals = np.stack([np.asarray(o[1], dtype=float)[-1] for o in others])
+        durations = np.array([float(o[0][-1] - o[0][0]) for o in others])
+        n = len(others)
+        many = n > 1
+        what = f"the patient's {n} other demonstrations" if many else "the patient's other demonstration"
+        median = ", median" if many else ""
+        places = {"start_m": f"where {what} start{'' if many else 's'}", "goal_m": f"where {what} end{'' if many else 's'}"}
+        lasting = what
+    elif reference is not None:
+        starts = np.atleast_2d(np.asarray(reference[0], dtype=float))
+        goals = np.atleast_2d(np.asarray(reference[1], dtype=float))
+        durations = np.array([float(reference[2])])
+        median = ""
+        places = {"start_m": "the start in the patient's profile", "goal_m": "the goal in the patient's profile"}
+        lasting = "the movement in the patient's profile"
+    else:
+        return []
+    out: list[dict[str, Any]] = []
+    for name, here, there in (("start_m", start, starts), ("goal_m", goal, goals)):
+        med = np.median(there, axis=0)
+        scatter = float(np.median(np.linalg.norm(there - med, axis=1)))
+        tol = max(DEMONSTRATION_POSITION_TOL_M, 3.0 * scatter)
+        off = float(np.linalg.norm(here - med))
+        if off > tol:
+            where = ", ".join(f"{v * 1000:.0f}" for v in med)
+            out.append({"field": name, "value": here.tolist(), "reference": med.tolist(),
+                        "message": f"{'starts' if name == 'start_m' else 'ends'} {off * 1000:.0f} mm from "
+                                   f"{places[name]} ({where} mm{median})"})
+    med_d = float(np.median(durations))
+    log_scatter = float(np.median(np.abs(np.log(durations / med_d))))
+    tol_ratio = max(DEMONSTRATION_DURATION_RATIO, float(np.exp(2.0 * log_scatter)))
+    ratio = duration / med_d
+    if ratio > tol_ratio or ratio < 1.0 / tol_ratio:
+        out.append({"field": "duration_s", "value": duration, "reference": med_d,
+                    "message": f"lasts {duration:.2f} s, {ratio:.2f} times as long as {lasting} ({med_d:.2f} s{median})"})
+    return out

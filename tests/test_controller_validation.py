@@ -21,7 +21,13 @@ from controller.errors import (
 )
 from controller.scenario import parse
 from controller.session import SessionRun
-from controller.validation import as_positions, as_time, check_trajectory
+from controller.validation import (
+    as_positions,
+    as_time,
+    check_demonstration,
+    check_trajectory,
+    demonstration_consistency,
+)
 
 T = np.linspace(0.0, 1.0, 101)
 GOOD_X = (0.05 + 0.2 * T)[:, None]
@@ -210,3 +216,39 @@ def test_array_checks() -> None:
         check_trajectory(T, np.full((101, 2), -0.01), field="demo")
     t, x = check_trajectory(T, GOOD_X, field="demo")
     np.testing.assert_array_equal(x, GOOD_X)
+
+
+def test_a_demonstration_no_arm_can_have_made_is_rejected() -> None:
+    with _raises(TimeGridError, "demo.t_s"):  # times in milliseconds: a 1000 s "movement"
+        check_demonstration(1000 * T, GOOD_X, field="demo")
+    fast = (0.01 + 0.32 * T / 0.2)[:21, None]  # 0.32 m in 0.2 s: 1.6 m/s
+    with _raises(InputError, "demo.x_m"):
+        check_demonstration(T[:21], fast, field="demo")
+    with pytest.raises(InputError, match="1.60 m/s"):
+        check_demonstration(T[:21], fast, field="demo")
+    check_demonstration(T, GOOD_X, field="demo")  # 0.2 m/s: fine
+    # one sample's jitter at 1 kHz is not a speed (read over 20 ms)
+    t = np.linspace(0.0, 1.0, 1001)
+    x = (0.05 + 0.2 * t)[:, None] + np.where(np.arange(1001) % 2, 5e-4, 0.0)[:, None]
+    check_demonstration(t, x)
+
+
+def test_demonstration_consistency_marks_start_goal_and_duration() -> None:
+    def reach(a: float, b: float, d: float) -> tuple[np.ndarray, np.ndarray]:
+        t = np.linspace(0.0, d, 101)
+        u = t / d
+        return t, (a + (b - a) * (10 * u**3 - 15 * u**4 + 6 * u**5))[:, None]
+
+    others = [reach(0.0, 0.3, d) for d in (1.5, 1.75, 2.0)]
+    marks = demonstration_consistency(*reach(0.02, 0.28, 1.2), others)
+    assert [m["field"] for m in marks] == ["start_m", "goal_m", "duration_s"]
+    assert marks[0]["value"] == [0.02] and marks[0]["reference"] == [0.0]
+    assert marks[2]["value"] == pytest.approx(1.2) and marks[2]["reference"] == pytest.approx(1.75)
+    assert demonstration_consistency(*reach(0.003, 0.295, 1.8), others) == []  # within 10 mm and 1.3x
+    # no others: the reference (the patient's profile), else nothing to compare with
+    marks = demonstration_consistency(*reach(0.0, 0.3, 1.0), [], reference=([0.0], [0.3], 2.0))
+    assert [m["field"] for m in marks] == ["duration_s"] and "profile" in marks[0]["message"]
+    assert demonstration_consistency(*reach(0.0, 0.3, 1.0), []) == []
+    # others that scatter widely widen the tolerance (3x their median scatter)
+    wide = [reach(s, 0.3, 2.0) for s in (0.0, 0.02, 0.04, 0.06)]
+    assert demonstration_consistency(*reach(0.07, 0.3, 2.0), wide) == []

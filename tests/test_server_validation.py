@@ -193,6 +193,8 @@ DEMO_CASES = [
     ({"t_s": _t(), "x_m": [["a"]] + _x1()[1:]}, "x_m[0][0]"),
     ({"t_s": _t()}, "x_m"),
     ({"t_s": "soon", "x_m": _x1()}, "t_s"),
+    ({"t_s": [1000 * v for v in _t()], "x_m": _x1()}, "t_s"),  # times in ms: a 1000 s "movement"
+    ({"t_s": _t(50, 0.2), "x_m": [[0.01 + 0.32 * i / 49] for i in range(50)]}, "x_m"),  # 1.6 m/s
 ]
 
 

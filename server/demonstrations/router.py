@@ -103,11 +103,15 @@ def list_demonstrations(
     status_code=status.HTTP_201_CREATED,
     openapi_extra=_UPLOAD_OPENAPI,
     summary="Upload a demonstration: JSON {t_s, x_m}, or CSV t,x[,y]",
+    description="Stored when it is a trajectory on the plate that an arm can have made (at most 60 s, "
+    "no faster than the handle's 1.5 m/s; otherwise a 422 naming the field). `warnings` in the response "
+    "lists where it disagrees markedly with the patient's other demonstrations (start, goal, duration).",
 )
 def upload_demonstration(
     patient: PatientDep, upload: Annotated[Upload, Depends(read_upload)], db: DbDep, user: CurrentUser
 ) -> DemonstrationRead:
-    return service.to_read(service.upload(db, user, patient, upload.t_s, upload.x_m, source=upload.source))
+    d, warnings = service.upload(db, user, patient, upload.t_s, upload.x_m, source=upload.source)
+    return service.to_read(d, warnings=warnings)
 
 
 @router.post(

@@ -32,6 +32,17 @@ class RecordRequest(Schema):
     )
 
 
+class DemonstrationWarning(Schema):
+    field: Literal["start_m", "goal_m", "duration_s"] = Field(
+        description="What disagrees: the start or goal position [m], or the duration [s]."
+    )
+    message: str
+    value: float | list[float] = Field(description="This demonstration's start/goal [m] or duration [s].")
+    reference: float | list[float] = Field(
+        description="The patient's other demonstrations' median (or, without others, the profile's) [m] or [s]."
+    )
+
+
 class DemonstrationRead(Schema):
     id: int
     patient_id: int
@@ -44,6 +55,13 @@ class DemonstrationRead(Schema):
     created_at: datetime
     t_s: list[float] | None = Field(default=None, description="Omitted from lists with `samples=false`.")
     x_m: list[list[float]] | None = None
+    warnings: list[DemonstrationWarning] = Field(
+        default_factory=list,
+        description="Set in an upload's response: where this demonstration disagrees markedly with the "
+        "patient's other demonstrations (without others: with the patient's profile) in start, goal or "
+        "duration. It is stored all the same; a learner built on demonstrations averages them, so a "
+        "therapist should check it is this patient's movement.",
+    )
 
 
 DemonstrationPage = Page[DemonstrationRead]

@@ -19,17 +19,41 @@ from server.patients.models import Patient
 
 
 def check(t_s: Any, x_m: Any, dims: int, *, field: str) -> tuple[np.ndarray, np.ndarray]:
-    """``(t (n,), x (n, dims))`` or a 422 naming ``{field}.t_s`` / ``{field}.x_m`` (no prefix if empty)."""
+    """``(t (n,), x (n, dims))`` or a 422 naming ``{field}.t_s`` / ``{field}.x_m`` (no prefix if empty):
+    the core's trajectory checks, and what no arm on the H-MAN can have made (longer than a minute,
+    faster than the handle may move)."""
     from controller.errors import InputError
-    from controller.validation import check_trajectory
+    from controller.validation import check_demonstration, check_trajectory
 
     try:
-        return check_trajectory(t_s, x_m, field="demonstration", dims=dims)
+        t, x = check_trajectory(t_s, x_m, field="demonstration", dims=dims)
+        check_demonstration(t, x, field="demonstration")
+        return t, x
     except InputError as exc:
         raise controller_error(exc, "demonstration", field) from exc
 
 
-def to_read(d: Demonstration, *, samples: bool = True) -> DemonstrationRead:
+def consistency(db: Session, patient: Patient, t: np.ndarray, x: np.ndarray) -> list[dict[str, Any]]:
+    """Where ``(t, x)`` disagrees markedly with the patient's stored demonstrations (without any:
+    with the patient's profile), as ``[{field, message, value, reference}]``."""
+    from controller.errors import InputError
+    from controller.patient import parse_patient
+    from controller.validation import demonstration_consistency
+
+    others = [(d.t_s, d.x_m) for d in all_for(db, patient.id)]
+    reference = None
+    if not others:
+        try:
+            model = parse_patient(patient.virtual_patient, patient.dims)
+            reference = (model.start, model.goal, model.duration_s)
+        except InputError:  # a profile the core refuses is reported where it is used, not here
+            reference = None
+    return demonstration_consistency(t, x, others, reference=reference)
+
+
+def to_read(
+    d: Demonstration, *, samples: bool = True, warnings: list[dict[str, Any]] | None = None
+) -> DemonstrationRead:
     return DemonstrationRead.model_validate(
         {
             "id": d.id,
@@ -43,6 +67,7 @@ def to_read(d: Demonstration, *, samples: bool = True) -> DemonstrationRead:
             "created_at": d.created_at,
             "t_s": d.t_s.tolist() if samples else None,
             "x_m": d.x_m.tolist() if samples else None,
+            "warnings": warnings or [],
         }
     )
 
@@ -80,11 +105,15 @@ def _add(
     return d
 
 
-def upload(db: Session, user: User, patient: Patient, t_s: Any, x_m: Any, *, source: str) -> Demonstration:
+def upload(
+    db: Session, user: User, patient: Patient, t_s: Any, x_m: Any, *, source: str
+) -> tuple[Demonstration, list[dict[str, Any]]]:
+    """Store an uploaded demonstration; returns it and where it disagrees with the patient's others."""
     t, x = check(t_s, x_m, patient.dims, field="csv" if source == "csv" else "")
+    warnings = consistency(db, patient, t, x)
     d = _add(db, user, patient, t, x, source)
     db.commit()
-    return d
+    return d, warnings
 
 
 def record(db: Session, user: User, patient: Patient, count: int, seed: int | None) -> list[Demonstration]:
