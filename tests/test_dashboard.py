@@ -209,6 +209,7 @@ def test_a_therapist_runs_a_session_from_the_dashboard(browser: Any, server: Ser
         p.get_by_role("button", name="Upload CSV").click()
         page.wait_text("#demo-summary", "4 demonstrations")
         assert page.page.evaluate("() => document.getElementById('demo-plot').data.length") == 5
+        assert page.text("#demo-warning") == ""  # the patient's own reach: nothing to check
         page.shot("dashboard-04-demonstrations")
 
         p.get_by_role("tab", name="Session").click()
@@ -274,6 +275,36 @@ def test_a_therapist_runs_a_session_from_the_dashboard(browser: Any, server: Ser
             row.get_by_role("button", name="report (PDF)").click()
         assert Path(dl.value.path()).read_bytes()[:5] == b"%PDF-"
         page.shot("dashboard-07-history")
+        assert page.errors == []
+    finally:
+        page.close()
+
+
+def test_an_upload_that_disagrees_with_the_others_is_flagged(browser: Any, server: ServerProcess) -> None:
+    """A demonstration from another start and tempo than the patient's recorded ones (the
+    reproducer of best's demonstration-mismatch bug) is stored, flagged, and can be removed."""
+    page = Page(browser, server)
+    p = page.page
+    try:
+        page.login(THERAPIST)
+        make_patient(page, "P-150", duration_s="2.0")  # the form's default reach, 0.02 -> 0.28 m
+        p.get_by_role("tab", name="Demonstrations").click()
+        p.get_by_label("Free movements to record").fill("3")
+        p.get_by_role("button", name="Record from the virtual patient").click()
+        page.wait_text("#demo-summary", "3 demonstrations")
+        t = np.linspace(0.0, 1.2, 121)
+        x = 0.3 * (10 * (t / 1.2) ** 3 - 15 * (t / 1.2) ** 4 + 6 * (t / 1.2) ** 5)  # 0 -> 0.3 m in 1.2 s
+        csv = ARTIFACTS / "demonstration-mismatch.csv"
+        csv.write_text("t,x\n" + "".join(f"{a:.3f},{b:.5f}\n" for a, b in zip(t, x, strict=True)))
+        p.get_by_label("CSV file").set_input_files(str(csv))
+        p.get_by_role("button", name="Upload CSV").click()
+        text = page.wait_text("#demo-warning", "Check demonstration-mismatch.csv", "starts 20 mm", "ends 20 mm")
+        assert "0.60 times as long" in text, text
+        page.wait_text("#demo-summary", "4 demonstrations")
+        page.shot("dashboard-04b-demonstration-warning")
+        p.get_by_role("button", name="Remove this demonstration").click()
+        page.wait_text("#demo-summary", "3 demonstrations")
+        assert page.text("#demo-warning") == ""
         assert page.errors == []
     finally:
         page.close()

@@ -390,9 +390,31 @@ async function loadDemonstrations() {
     demoPlot($("demo-plot"), d, state.patient.dims);
   } catch (e) { showError("demo-error", e); }
 }
+// The server marks an upload whose start, goal or duration disagrees markedly with the patient's
+// other demonstrations (a learner built on them averages them): the therapist checks it.
+function showDemoWarnings(name, made) {
+  const el = $("demo-warning");
+  el.replaceChildren();
+  if (!made || !made.warnings || !made.warnings.length) return;
+  el.append(h("p", {}, `Check ${name}: it may not be this patient's movement (it was stored).`));
+  const list = h("ul", {});
+  for (const w of made.warnings) list.append(h("li", {}, `It ${w.message}.`));
+  el.append(list);
+  const remove = h("button", { type: "button", class: "secondary", id: "demo-remove" }, "Remove this demonstration");
+  remove.addEventListener("click", () => busy(remove, async () => {
+    try {
+      await api(`/patients/${made.patient_id}/demonstrations/${made.id}`, { method: "DELETE" });
+      toast(`${name} removed.`);
+      showDemoWarnings();
+      await loadDemonstrations();
+    } catch (e) { showError("demo-error", e); }
+  }));
+  el.append(remove);
+}
 async function recordDemos(ev) {
   ev.preventDefault();
   showError("demo-error");
+  showDemoWarnings();
   await busy($("demo-record"), async () => {
     try {
       const made = await api(`/patients/${state.patient.id}/demonstrations/record`, { method: "POST", body: { count: num("demo-count") ?? 1 } });
@@ -404,12 +426,14 @@ async function recordDemos(ev) {
 async function uploadDemo(ev) {
   ev.preventDefault();
   showError("demo-error");
+  showDemoWarnings();
   const f = $("demo-file").files[0];
   if (!f) { showError("demo-error", new Error("Choose a CSV file first.")); $("demo-file").focus(); return; }
   await busy($("demo-upload"), async () => {
     try {
-      await api(`/patients/${state.patient.id}/demonstrations`, { method: "POST", body: await f.text(), headers: { "Content-Type": "text/csv" } });
+      const made = await api(`/patients/${state.patient.id}/demonstrations`, { method: "POST", body: await f.text(), headers: { "Content-Type": "text/csv" } });
       toast(`${f.name} uploaded.`);
+      showDemoWarnings(f.name, made);
       $("demo-file").value = "";
       await loadDemonstrations();
     } catch (e) { showError("demo-error", e); }
