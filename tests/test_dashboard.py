@@ -198,9 +198,9 @@ def test_a_therapist_runs_a_session_from_the_dashboard(browser: Any, server: Ser
         page.wait_text("#demo-summary", "3 demonstrations")
         assert page.page.evaluate("() => document.getElementById('demo-plot').data.length") == 4  # + the DMP
         # the patient's own reach (the form's default 0.02 -> 0.28 m, here in 2 s), as an external
-        # tracker would record it: a demonstration from another start and tempo makes a prior that
-        # best cannot yet recover from (the closing note of session 2); the session would end in
-        # safety halts
+        # tracker would record it (one from another start and tempo is flagged on upload:
+        # test_an_upload_that_disagrees_with_the_others_is_flagged; best now recovers from it too:
+        # tests/test_best_demo_mismatch.py)
         t = np.linspace(0.0, 2.0, 201)
         x = 0.02 + 0.26 * (10 * (t / 2.0) ** 3 - 15 * (t / 2.0) ** 4 + 6 * (t / 2.0) ** 5)
         csv = ARTIFACTS / "demonstration.csv"
