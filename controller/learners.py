@@ -564,7 +564,18 @@ class Best:
     this time is still given the prescribed force.
 
     Iteration 1 is force-free identification (``f_d = 0``) unless a warm start already
-    knows the arm (ilc-prescribed-force Remark 5).
+    knows the arm (ilc-prescribed-force Remark 5). Its reference carries a small known probe
+    (:func:`_probe`, 2 mm by default, ``probe_m``) at a frequency the phase basis cannot express:
+    without it the handle follows the prior, ``x - p`` lies in the basis' span, and ``K`` cannot be
+    told apart from the path's correction (a demonstration prior that disagrees with the patient
+    then gave the first prescribed iteration a stiffness off by a factor of up to 5).
+
+    The intended path and the handle's target leave from where the handle starts (the last
+    iteration's measured start; before any, the task's start), fading into the prior within a
+    basis width (:func:`_start_taper`), and the target stays on the plate: the handle's initial
+    state is given, and a reference that starts elsewhere is an error the impedance loop's slow
+    pole keeps for the whole movement and the tracking-error ILC would integrate every iteration.
+    A demonstration prior is time-normalised to the task's duration.
     """
 
     method = "best"
