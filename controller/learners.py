@@ -32,6 +32,7 @@ from controller import plans
 from controller.adam import AdamConfig, AdamState, adam_init, adam_step
 from controller.errors import InputError, UnknownMethodError
 from controller.forces import Prescription
+from controller.hman import clamp_to_workspace
 from controller.memo import array_key, recall, recall_by_identity
 from controller.minjerk import minimum_jerk
 from controller.rls import RLSState, poly_features, poly_gradient, rls_init, rls_update
@@ -154,12 +155,13 @@ def _known_options(options: dict[str, Any], allowed: set[str], method: str) -> N
         raise InputError(f"learner.options.{unknown[0]}", f"is not an option of {method}; options: {sorted(allowed)}")
 
 
-def _demo_dmp(task: Task, n_basis: int, alpha: float, beta: float, c: float) -> dmp_mod.DMPModel:
+def _demo_dmp(task: Task, n_basis: int, alpha: float, beta: float, c: float,
+              tau: float | None = None) -> dmp_mod.DMPModel:
     if not task.demonstrations:
         raise InputError("demonstrations", "this method needs at least one demonstration")
     ts = [d[0] for d in task.demonstrations]
     xs = [d[1] for d in task.demonstrations]
-    return dmp_mod.fit(ts, xs, n_basis=n_basis, alpha=alpha, beta=beta, c=c)
+    return dmp_mod.fit(ts, xs, n_basis=n_basis, alpha=alpha, beta=beta, c=c, tau=tau)
 
 
 def _prior_path(task: Task, t: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -490,6 +492,41 @@ def _gauss_basis(phase: NDArray[np.float64], n: int) -> NDArray[np.float64]:
     return g
 
 
+def _start_taper(phase: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    """The start anchor's weight (n_steps,): 1 at phase 0, 0 from about one basis width on.
+
+    With ``n >= 11`` it is the complement of :func:`_gauss_basis`'s gate, so prior + anchor +
+    basis can be any smooth path that leaves from the handle's measured start; with fewer basis
+    functions the anchor still fades within a tenth of the movement."""
+    width = 1.0 / max(n - 1, 10)
+    ph = np.clip(phase, 0.0, 1.0)
+    return np.exp(-((ph / (0.5 * width)) ** 2))
+
+
+def _probe(phase: NDArray[np.float64], dims: int, n_basis: int, amplitude_m: float) -> NDArray[np.float64]:
+    """The identification probe added to iteration 1's reference, shape (n_steps, dims) [m].
+
+    A sinusoid of ``max(6, ceil(0.65 n_basis))`` periods per movement (13 with 20 basis functions:
+    the phase basis, centres 1 / (n_basis - 1) apart, resolves fewer than n_basis / 2 periods, so
+    the probe lies outside its span and ``f_h = -K (x - p) + B zeta`` separates K from the path's
+    correction), and circular in 2-D (sine along x, cosine along y) so all three entries of a
+    symmetric K are excited. Its peak is ``amplitude_m``. The window is flat over the middle third
+    (the estimate's variance falls with the probe's energy) and rises over the first and last
+    third as a minimum-jerk shape, ``<= 270 phi^3`` at the start: a reach from rest, ``~ 10 phi^3``
+    of its length ``L``, outruns the probe's backward swings when ``L >= 27 amplitude_m`` (5.4 cm
+    at 2 mm), so a hand resting on the plate's edge is not pulled off it (and the plan clamps the
+    target to the plate whatever the reach)."""
+    if amplitude_m <= 0:
+        return np.zeros((phase.shape[0], dims))
+    cycles = max(6, math.ceil(0.65 * n_basis))
+    ph = np.clip(phase, 0.0, 1.0)
+    u = np.clip(3.0 * np.minimum(ph, 1.0 - ph), 0.0, 1.0)
+    window = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))  # minimum-jerk rise (ilc Eq. (39))
+    arg = 2.0 * np.pi * cycles * ph
+    waves = np.stack([np.sin(arg), np.cos(arg)], axis=1)[:, :dims]
+    return amplitude_m * window[:, None] * waves
+
+
 #: per dimension count, E[a] (dims, nk): f_a = -(d @ E[a]) @ k for the unknowns k of a symmetric K
 _K_MAPS = {
     1: np.array([[[1.0]]]),
@@ -538,12 +575,23 @@ class Best:
     this time is still given the prescribed force.
 
     Iteration 1 is force-free identification (``f_d = 0``) unless a warm start already
-    knows the arm (ilc-prescribed-force Remark 5).
+    knows the arm (ilc-prescribed-force Remark 5). Its reference carries a small known probe
+    (:func:`_probe`, 2 mm by default, ``probe_m``) at a frequency the phase basis cannot express:
+    without it the handle follows the prior, ``x - p`` lies in the basis' span, and ``K`` cannot be
+    told apart from the path's correction (a demonstration prior that disagrees with the patient
+    then gave the first prescribed iteration a stiffness off by a factor of up to 5).
+
+    The intended path and the handle's target leave from where the handle starts (the last
+    iteration's measured start; before any, the task's start), fading into the prior within a
+    basis width (:func:`_start_taper`), and the target stays on the plate: the handle's initial
+    state is given, and a reference that starts elsewhere is an error the impedance loop's slow
+    pole keeps for the whole movement and the tracking-error ILC would integrate every iteration.
+    A demonstration prior is time-normalised to the task's duration.
     """
 
     method = "best"
     OPTIONS = {"n_basis", "stiffness_prior", "prior_weight", "eta0", "identification", "n_bins",
-               "phase_tracking", "memory"}
+               "phase_tracking", "memory", "probe_m"}
 
     def init(self, task: Task, options: dict[str, Any]) -> dict[str, Any]:
         _known_options(options, self.OPTIONS, self.method)
@@ -557,12 +605,17 @@ class Best:
             "n_bins": int(_opt(options, "n_bins", 400, lo=20, hi=5000)),
             "phase_tracking": bool(_opt(options, "phase_tracking", True)),
             "memory": int(_opt(options, "memory", 6, lo=2, hi=100)),
+            # the identification probe's peak [m] (0: none); bounded so it stays a few millimetres
+            "probe_m": float(_opt(options, "probe_m", 0.002, lo=0, hi=0.005)),
             "data": [],
             "K": None, "zeta": None,
             "eta": float(_opt(options, "eta0", task.duration_s, lo=0.2, hi=30)),
         }
         if has_demos:
-            state["prior"] = {"kind": "dmp", "model": _demo_dmp(task, 30, 25.0, 6.25, 4.94).to_dict()}
+            # the demonstrations time-normalised to the task's own duration (the movement this
+            # patient is asked to make), not to their mean: a demonstration at another tempo would
+            # otherwise pull the prior's tempo away from the patient's
+            state["prior"] = {"kind": "dmp", "model": _demo_dmp(task, 30, 25.0, 6.25, 4.94, task.duration_s).to_dict()}
         else:
             state["prior"] = None
         return state
@@ -591,6 +644,43 @@ class Best:
         shape = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))  # 10 tau^3 - 15 tau^4 + 6 tau^5
         x0, xf = np.asarray(task.start, dtype=float), np.asarray(task.goal, dtype=float)
         return x0 + shape[:, :, None] * (xf - x0)
+
+    def _start_offset(self, task: Task, state, x0) -> NDArray[np.float64] | None:
+        """``x0 - p(0)`` (dims,) [m], or None when the prior starts at ``x0`` (or ``x0`` is unknown).
+
+        The start anchor ``(x0 - p(0)) s(phi)`` moves the prior's start onto the handle's measured
+        start ``x0`` (a hand at rest there, ``f_h = 0``, intends to be there) and fades within a
+        basis width (:func:`_start_taper`). A demonstration prior starts where the demonstrations'
+        average starts, which may be millimetres off this patient's hand; the minimum-jerk prior
+        starts at the task's start for every duration."""
+        if x0 is None:
+            return None
+        if state["prior"] is None:
+            p0 = np.asarray(task.start, dtype=float)
+        else:
+            p0 = self._prior_samples(state["prior"], task.iteration_s)[1][0]
+        off = np.asarray(x0, dtype=float) - p0
+        return off if off.any() else None
+
+    def _taper(self, phase: NDArray[np.float64], nb: int) -> NDArray[np.float64]:
+        """:func:`_start_taper`, remembered for the plan's phase grid."""
+        return recall(self.__dict__.setdefault("_taper_memo", {}), (array_key(phase), nb),
+                      lambda: _start_taper(phase, nb), 8)
+
+    @staticmethod
+    def _x0(task: Task, state) -> NDArray[np.float64]:
+        """Where the next iteration's handle starts [m], (dims,): where the last one started (a
+        patient returns to the same rest), before any iteration the task's start."""
+        return np.asarray(state.get("x0", task.start), dtype=float)
+
+    def _anchored_x(self, task: Task, state, entry: dict[str, Any]) -> NDArray[np.float64]:
+        """A stored iteration's binned handle position less its start anchor, (n, dims) [m]: the fit's
+        ``x - p`` is then ``x - (p + anchor)`` (an entry saved before anchors has none)."""
+        x = np.asarray(entry["x"], dtype=float)
+        off = self._start_offset(task, state, entry.get("x0"))
+        if off is None:
+            return x
+        return x - np.multiply.outer(_start_taper(np.asarray(entry["phase"], dtype=float), state["n_basis"]), off)
 
     @staticmethod
     def _stacked(state, n_basis: int) -> dict[str, Any]:
@@ -630,7 +720,7 @@ class Best:
 
         def compute() -> tuple:
             WB, BWB, BWf, fWf = self._entry_products(entry, state["n_basis"])
-            x, w = np.asarray(entry["x"], dtype=float), np.asarray(entry["w"], dtype=float)
+            x, w = self._anchored_x(task, state, entry), np.asarray(entry["w"], dtype=float)
             st = {"x": x, "f": np.asarray(entry["f"], dtype=float), "w": w, "WB": WB, "BWB": BWB, "BWf": BWf}
             d = (x - self._prior(task, state, np.asarray(ph, dtype=float)))[None]
             M, b = self._normal(task, state, d, st)
@@ -790,6 +880,9 @@ class Best:
         state = dict(state)
         # every stored bin at once (the eta search re-reads the prior on all of them)
         stacked: dict[str, Any] = self._stacked(state, state["n_basis"]) if state["prior"] is None else {}
+        if stacked and any(self._start_offset(task, state, it.get("x0")) is not None for it in state["data"]):
+            # each iteration's rows relative to its own start anchor
+            stacked["x"] = np.concatenate([self._anchored_x(task, state, it) for it in state["data"]])
         tried: dict[float, tuple[float, NDArray[np.float64], NDArray[np.float64]]] = {}
 
         def evaluate(etas: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -868,8 +961,12 @@ class Best:
         return state
 
     def intended(self, task: Task, state, phase: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The estimated intended path x_h^(phi) [m], (n, dims)."""
+        """The estimated intended path x_h^(phi) [m], (n, dims), from where the handle last started
+        (before any iteration: the task's start)."""
         x = self._prior(task, state, phase)
+        off = self._start_offset(task, state, self._x0(task, state))
+        if off is not None:
+            x = x + np.multiply.outer(self._taper(phase, state["n_basis"]), off)
         nb = state["n_basis"]
         if state["zeta"] is None or nb == 0:
             return x
@@ -897,6 +994,10 @@ class Best:
         K = np.asarray(state["K"]) if state["K"] is not None else np.eye(task.dims) * state["K0"]
         Kinv = np.linalg.inv(K)
         x = xh.copy()
+        if ident:
+            # a small known perturbation the phase basis cannot express, so that iteration 1 alone
+            # identifies K (without it x - p lies in the basis' span and K is not identifiable)
+            x = x + _probe(phase, task.dims, state["n_basis"], state.get("probe_m", 0.0))
         if not ident and task.prescription.active:
             # x_r = x_h^ - K^-1 f_d(x_r)   (Eq. (17)); read on the task's nominal path, f_d does not
             # depend on x_r and one step solves it, otherwise a fixed-point iteration
@@ -907,6 +1008,16 @@ class Best:
                     v = np.gradient(x, t, axis=0)
                     f = task.desired_force(t, x, v, True)
                     x = xh - f @ Kinv.T
+        # The handle's target stays on the plate (less the reference's margin) and leaves from where
+        # the handle starts. The handle's initial state is given: a target that starts elsewhere
+        # leaves an error at phase 0 that no reference removes (the loop's slow pole, ~k_d / c_d,
+        # keeps it for the whole movement), and the tracking-error ILC below would integrate it
+        # every iteration (a 1-D constant law, f_d(0) != 0, walked the reference's start off to the
+        # plate's edge). Here x_h^ already starts at x0, and with f_d(0) = 0 this is a no-op.
+        x = clamp_to_workspace(x)
+        d0 = self._x0(task, state) - x[0]
+        if d0.any():
+            x = x + np.multiply.outer(self._taper(phase, state["n_basis"]), d0)
         params: dict[str, Any] = {"stiffness_n_per_m": K.tolist() if task.dims == 2 else float(K[0, 0])}
         if task.dims == 1:
             params["gain_m_per_n"] = -1.0 / float(K[0, 0])
@@ -932,18 +1043,25 @@ class Best:
         n_bins = min(state["n_bins"], meas.t.shape[0])
         ph, (x, f, e), w = _bin_average(phase, [meas.x, meas.f_h, meas.x - meas.x_r], n_bins)
         # arrays in memory; the saved state is JSON (SessionRun.learner_state)
-        entry = {"phase": ph, "x": x, "f": f, "w": w / w.sum()}
+        x0 = np.asarray(meas.x[0], dtype=float)  # where the handle started (at rest: where the hand meant to be)
+        entry = {"phase": ph, "x": x, "f": f, "w": w / w.sum(), "x0": x0}
         # the newest ``memory`` iterations: enough to average the noise, and the state (and so a
         # saved session) stays bounded in size
         state["data"] = (state["data"] + [entry])[-state.get("memory", 6) :]
         state["durations"] = state.get("durations", []) + [T]
+        state["x0"] = x0  # the next iteration's reference leaves from here
         # Tracking-error ILC: the overdamped impedance loop (poles near -1.5 and -2000 1/s) cannot
         # follow a reference whose acceleration is unbounded (a d^0.2 law at the start), and the
         # error it leaves decays over the whole movement; it repeats, so it is learned. With the
         # reference x_r = x* - c_j the handle misses x* by r_j = e_j - c_j; the integral update
         # c_{j+1} = c_j + r_j is c_{j+1} = e_j = (x - x_r)(phi). Positions only: no force noise.
         if not meas.stopped:
-            e_grid = np.stack([np.interp(_PLAN_PHASE, ph, e[:, d]) for d in range(task.dims)], axis=1)
+            # read at phase 0 from the first sample, not the first bin: the error there is the
+            # handle's start against the reference's, which the next plan shares; extrapolated from
+            # the bin a few milliseconds in it would grow by the reference's rise every iteration
+            ph_e = np.concatenate([[0.0], ph])
+            e_e = np.concatenate([(meas.x[0] - meas.x_r[0])[None], e])
+            e_grid = np.stack([np.interp(_PLAN_PHASE, ph_e, e_e[:, d]) for d in range(task.dims)], axis=1)
             state["comp"] = e_grid.ravel()
         state["j"] += 1
         return self._fit(task, state)
