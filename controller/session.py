@@ -40,11 +40,18 @@ __all__ = ["SessionRun", "PreparedIteration"]
 
 @dataclass(frozen=True)
 class PreparedIteration:
+    """One planned iteration: the learner's plan, the robot's inputs and the patient's draw.
+
+    ``clamped`` : ndarray of bool, shape (n_steps,), or None — the ticks at which the commanded
+    reference ``inputs.x_r`` was held at the plate's edge (:func:`_clamped`); None when none was.
+    """
+
     index: int
     plan: Plan
     inputs: IterationInputs
     x0: np.ndarray
     speed_factor: float
+    clamped: np.ndarray | None = None
 
 
 class SessionRun:
@@ -137,17 +144,17 @@ class SessionRun:
         else:
             key = (plans.plan_key(plan.plan), plan.prescribed, t.shape[0], float(t[-1]))
             if self._plan_memo is not None and self._plan_memo[0] == key:
-                x_r, v_r, a_r, f_d = self._plan_memo[1]  # an unchanged plan on the same grid
+                x_r, v_r, a_r, f_d, held = self._plan_memo[1]  # an unchanged plan on the same grid
             else:
                 x_r, v_r, a_r = plans.evaluate(plan.plan, t, desired_force=desired)
-                x_r, v_r, a_r = _clamped(x_r, v_r, a_r)
+                x_r, v_r, a_r, held = _clamped(x_r, v_r, a_r)
                 f_d = task.desired_force(t, x_r, v_r, plan.prescribed)
-                self._plan_memo = (key, (x_r, v_r, a_r, f_d))
+                self._plan_memo = (key, (x_r, v_r, a_r, f_d, held))
         if plan.plan.get("tracking"):
-            x_r, v_r, a_r = _clamped(x_r, v_r, a_r)
+            x_r, v_r, a_r, held = _clamped(x_r, v_r, a_r)
             f_d = _f  # the tracker's f_d: the law is read on the nominal path, not on the (clamped) reference
         inputs = IterationInputs(t, x_r, v_r, a_r, f_d, real.x_h, real.f_tremor, real.noise, sc.patient.stiffness)
-        return PreparedIteration(index, plan, inputs, real.x_h[0].copy(), r)
+        return PreparedIteration(index, plan, inputs, real.x_h[0].copy(), r, held)
 
     def run_iteration(self, *, stop_at: int | None = None) -> dict[str, Any]:
         """Run the next iteration as fast as possible; returns its record (see :meth:`_record`)."""
@@ -203,11 +210,21 @@ class SessionRun:
             "speed_factor": prep.speed_factor,
             "stopped": res.stopped,
             "stop_reason": res.stop_reason,
+            "reference_clamped_s": self._clamped_s(prep, res),
             "traces": {
                 "t_s": res.time, "x_m": res.position, "x_r_m": res.reference, "x_h_m": res.intended,
                 "f_h_n": res.force_measured, "f_true_n": res.force_true, "f_d_n": res.force_desired,
             },
         }
+
+    def _clamped_s(self, prep: PreparedIteration, res: IterationResult) -> float:
+        """Seconds of the iteration the commanded reference was held at the plate's edge [s]:
+        the clamped control ticks up to the end of the run (a stop's hold freezes the reference
+        at the handle, which is not a clamp), one control period each."""
+        if prep.clamped is None:
+            return 0.0
+        end = res.time.shape[0] if res.stop_index is None else min(res.time.shape[0], res.stop_index + 1)
+        return int(np.count_nonzero(prep.clamped[:end])) / float(self.scenario.robot.control_hz)
 
     # -- what was learned --------------------------------------------------------------------
 
@@ -264,16 +281,28 @@ class SessionRun:
         }
 
 
-def _clamped(x_r: np.ndarray, v_r: np.ndarray, a_r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The reference clipped to the plate; a clamped sample holds still."""
+def _clamped(
+    x_r: np.ndarray, v_r: np.ndarray, a_r: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """The reference clipped to the plate; a clamped sample holds still.
+
+    Parameters
+    ----------
+    x_r, v_r, a_r : ndarray, shape (n_steps, n_dims) [m, m/s, m/s^2]
+
+    Returns
+    -------
+    x_r, v_r, a_r : the clipped reference (the inputs themselves when nothing was clipped)
+    moved : ndarray of bool, shape (n_steps,) — the samples held at the edge; None when none was
+    """
     clamped = clamp_to_workspace(x_r)
     if np.array_equal(clamped, x_r):
-        return x_r, v_r, a_r
+        return x_r, v_r, a_r, None
     moved = np.any(clamped != x_r, axis=1)
     v_r, a_r = v_r.copy(), a_r.copy()
     v_r[moved] = 0.0
     a_r[moved] = 0.0
-    return clamped, v_r, a_r
+    return clamped, v_r, a_r, moved
 
 
 def _nominal_path(sc: Scenario) -> dict[str, np.ndarray]:
