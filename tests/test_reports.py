@@ -96,6 +96,18 @@ def test_session_report_of_one_dimensional_list_traces():
     assert "resistive" in text[0]
 
 
+def test_session_report_warns_when_the_reference_was_held_at_the_plates_edge():
+    session = small_session(dims=1)
+    _, text = pdf_text(render_session_report(session))
+    assert "plate's edge" not in text[0]  # the synthetic iterations carry no reference_clamped_s
+    for it in session["iterations"][3:]:
+        it["reference_clamped_s"] = 0.25
+    _, text = pdf_text(render_session_report(session))
+    assert "Warning" in text[0] and "plate's edge in iterations 4–6 (for up to 0.25 s)" in " ".join(text[0].split())
+    rows = list(csv.DictReader(io.StringIO(session_to_csv(session))))
+    assert [r["reference_clamped_s"] for r in rows] == ["", "", "", "0.25", "0.25", "0.25"]
+
+
 def test_session_report_table_runs_over_pages_for_many_iterations():
     session = synthetic_session(n_iterations=60, rate_hz=20.0, iteration_s=3.0)
     pages, text = pdf_text(render_session_report(session))

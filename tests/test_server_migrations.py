@@ -109,3 +109,51 @@ def test_env_turns_sqlite_foreign_keys_off_while_migrating(tmp_path) -> None:
         engine.dispose()
     assert seen and set(seen) == {0}
     assert migrate.current_revision(url) == migrate.head_revision()
+
+
+def test_iterations_stored_before_reference_clamped_s_read_zero(empty_database_url: str) -> None:
+    """0002 adds ``session_iterations.reference_clamped_s``: a row written at 0001 reads 0 after the
+    upgrade (nothing was recorded for it) and survives a downgrade back to 0001."""
+    url = empty_database_url
+    migrate.upgrade(url, "0001")
+    at = "2024-01-01T00:00:00+00:00"
+    engine = make_engine(url, poolclass=pool.NullPool)
+    try:
+        with engine.begin() as conn:
+            conn.execute(
+                text(
+                    "INSERT INTO patients (id, code, display_name, notes, dims, virtual_patient, created_at, "
+                    "updated_at) VALUES (1, 'P-1', 'x', '', 1, '{}', :at, :at)"
+                ),
+                {"at": at},
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO prescriptions (id, patient_id, name, mode, profile, created_at) "
+                    "VALUES (1, 1, 'x', 'none', '{}', :at)"
+                ),
+                {"at": at},
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO sessions (id, patient_id, prescription_id, method, iterations, pace, seed, status, "
+                    "stop_requested, attempt, completed_iterations, learner_options, scenario, created_at) "
+                    "VALUES (1, 1, 1, 'best', 1, 'fast', 0, 'completed', :no, 1, 1, '{}', '{}', :at)"
+                ),
+                {"at": at, "no": False},
+            )
+            conn.execute(
+                text(
+                    'INSERT INTO session_iterations (session_id, "index", phase, duration_s, parameters, stopped, '
+                    "traces, created_at) VALUES (1, 1, 'learning', 1.0, '{}', :no, :blob, :at)"
+                ),
+                {"at": at, "no": False, "blob": b""},
+            )
+        migrate.upgrade(url)
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT reference_clamped_s FROM session_iterations")).scalar() == 0.0
+        migrate.downgrade(url, "0001")
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT count(*) FROM session_iterations")).scalar() == 1
+    finally:
+        engine.dispose()

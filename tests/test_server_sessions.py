@@ -376,3 +376,57 @@ def test_a_worker_continues_its_last_run_exactly_as_a_rebuilt_one() -> None:
     third = compute._step(scenario, cont[2], 0)
     again = compute._step(scenario, cont[2], 0)
     assert third[3] == again[3] == 3 and json.loads(third[5]) == json.loads(again[5])
+
+
+# -- a prescription the plate cannot hold ---------------------------------------------------------
+
+
+def test_a_reference_held_at_the_plates_edge_is_reported_per_iteration_and_as_a_warning(api) -> None:
+    """A reach to 0.33 m with a 5 N assist needs the handle 5 cm ahead of the hand (k_h = 100 N/m):
+    past the 342 mm plate. Oracle for the numbers: the core run directly on the stored scenario."""
+    from controller.session import SessionRun
+
+    _, h = api.therapist()
+    edge = api.patient(
+        h,
+        virtual_patient={
+            "stiffness_n_per_m": 100.0,
+            "sensor_noise_n": 0.5,
+            "motion": {"kind": "minimum_jerk", "start_m": 0.02, "goal_m": 0.33, "duration_s": 1.0},
+        },
+    )
+    rx = api.prescription(h, edge["id"], profile={"kind": "constant", "magnitude_n": 5.0})
+    s = api.start_session(h, edge["id"], rx["id"], iterations=3)
+    done = api.wait(h, s["id"])
+    assert done["status"] == "completed", done["error"]
+    held = [it["reference_clamped_s"] for it in done["iterations"]]
+    direct = SessionRun({**done["scenario"], "demonstration_data": []})
+    assert held == [direct.run_iteration()["reference_clamped_s"] for _ in held]
+    assert held[0] == 0.0 and all(x > 0.1 for x in held[1:])  # iteration 1 identifies the arm (f_d = 0)
+    (warning,) = done["warnings"]
+    assert warning["warning"] == "reference_clamped" and warning["iterations"] == [2, 3]
+    assert warning["longest_s"] == max(held)
+    assert "plate's edge in iterations 2–3" in warning["detail"] and "cannot be fully delivered" in warning["detail"]
+    listed = api.client.get(f"/api/v1/patients/{edge['id']}/sessions", headers=h).json()["items"][0]
+    assert listed["warnings"] == done["warnings"]
+    one = api.client.get(f"/api/v1/sessions/{s['id']}/iterations/2", headers=h).json()
+    assert one["reference_clamped_s"] == held[1]
+
+    # a reach the plate holds (the core's 0.02 -> 0.32 m, resisted: the handle trails the hand): no warning
+    p = api.patient(h)
+    resist = api.prescription(h, p["id"], name="resist", mode="resistive")
+    ok = api.wait(h, api.start_session(h, p["id"], resist["id"], iterations=3)["id"])
+    assert ok["status"] == "completed", ok["error"]
+    assert [it["reference_clamped_s"] for it in ok["iterations"]] == [0.0] * 3 and ok["warnings"] == []
+
+
+def test_session_warnings_name_the_iterations_held_at_the_edge() -> None:
+    from server.sessions.records import clamp_warnings
+
+    assert clamp_warnings([]) == [] and clamp_warnings([(1, 0.0), (2, None)]) == []  # type: ignore[list-item]
+    (one,) = clamp_warnings([(1, 0.0), (4, 0.3125)])
+    assert one["iterations"] == [4] and one["longest_s"] == 0.3125
+    assert one["detail"].startswith("The reference was held at the plate's edge for 0.31 s in iteration 4:")
+    (many,) = clamp_warnings([(i, 0.1 * (i % 4 != 0)) for i in range(1, 10)])
+    assert many["iterations"] == [1, 2, 3, 5, 6, 7, 9]
+    assert "in iterations 1–3, 5–7, 9 (for up to 0.10 s)" in many["detail"]

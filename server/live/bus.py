@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from server.sessions.records import clamp_warnings
+
 FINAL = ("completed", "stopped", "failed", "interrupted")
 KEEP_FINISHED = 32
 PLAN_POINTS = 400
@@ -85,6 +87,7 @@ class LiveSession:
     tick: dict[str, Any] | None = None
     tick_seq: int = 0
     summaries: list[dict[str, Any]] = field(default_factory=list)
+    warnings: list[dict[str, Any]] = field(default_factory=list)  # the session API's, from the summaries
     learned: dict[str, Any] | None = None
     loop: dict[str, Any] | None = None
     error: str | None = None
@@ -119,6 +122,7 @@ class StateBus:
                 s.phase, s.phase_until, s.paced, s.error = "preparing", None, 0, None
             elif ev.kind == "iteration" and ev.record is not None:
                 s.summaries.append(summary_of(ev.record))
+                s.warnings = clamp_warnings([(x["index"], x["reference_clamped_s"]) for x in s.summaries])
                 if s.pace != "realtime":  # a fast session: show its last iteration whole
                     self._trace_from_record(s, ev.record)
             elif ev.status in FINAL:
@@ -268,6 +272,7 @@ class StateBus:
                     "duration_s": _r(plan.duration_s, 3),
                 },
                 "summaries": list(s.summaries),
+                "warnings": list(s.warnings),
                 "learned": s.learned,
                 "loop": s.loop,
                 "server_time": now,
@@ -415,4 +420,5 @@ def summary_of(record: dict[str, Any]) -> dict[str, Any]:
         "force_error_rms_n": _r(record.get("force_error_rms_n"), 4),
         "true_force_error_rms_n": _r(record.get("true_force_error_rms_n"), 4),
         "stopped": bool(record.get("stopped", False)),
+        "reference_clamped_s": _r(record.get("reference_clamped_s", 0.0), 3),
     }

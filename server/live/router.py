@@ -145,9 +145,11 @@ def _db_state(request: Request, session_id: int) -> dict[str, Any]:
                 "force_error_rms_n": i.force_error_rms_n,
                 "true_force_error_rms_n": i.true_force_error_rms_n,
                 "stopped": i.stopped,
+                "reference_clamped_s": i.reference_clamped_s,
             }
             for i in r.iterations
         ],
+        "warnings": [w.model_dump() for w in r.warnings],
     }
 
 

@@ -28,6 +28,7 @@ _ITERATION_COLUMNS = (
     "performance_index",
     "force_error_rms_n",
     "true_force_error_rms_n",
+    "reference_clamped_s",
 )
 _AXIS_SUFFIXES = ("x", "y", "z")
 
@@ -100,7 +101,8 @@ def session_to_csv(session: Mapping[str, Any]) -> str:
 
     Columns: ``session_id, patient_code, method, prescription_mode, prescription_name`` (repeated on every
     row so rows of several sessions can be concatenated), the iteration's summary fields
-    (``index, phase, duration_s [s], performance_index, force_error_rms_n [N], true_force_error_rms_n [N]``),
+    (``index, phase, duration_s [s], performance_index, force_error_rms_n [N], true_force_error_rms_n [N],
+    reference_clamped_s [s]``),
     then ``param_<name>`` for each learned parameter (a list becomes ``param_<name>_x``, ``_y``, ...) and
     ``metric_<name>`` for each metric of :func:`controller.metrics.iteration_metrics`. Columns are the union
     over iterations, in order of first appearance; a missing value is an empty cell. Numbers are written at

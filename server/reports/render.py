@@ -11,7 +11,7 @@ The session dict (the server builds it from the database; tests build it from sy
      "prescription": {"name", "mode", "profile": {"kind": "constant"|"sine"|"power", ...}},
      "dims": 1|2,
      "iterations": [{"index", "phase", "duration_s", "performance_index", "force_error_rms_n",
-                     "true_force_error_rms_n", "parameters", "metrics",
+                     "true_force_error_rms_n", "reference_clamped_s", "parameters", "metrics",
                      "traces": {"t_s", "x_m", "x_r_m", "f_h_n", "f_d_n"[, "f_true_n"]}}],
      "estimates": {"duration_s", "gain_m_per_n", "stiffness_n_per_m"}}
 
@@ -36,6 +36,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from controller.metrics import iteration_metrics, session_metrics
+from server.sessions.records import clamp_warnings
 
 __all__ = ["render_session_report", "render_patient_report", "MAX_PLOT_POINTS"]
 
@@ -579,6 +580,10 @@ def render_session_report(session: Mapping[str, Any]) -> bytes:
         pdf.figure(_prescribed_force_figure(last_traces, 40), 40)
 
     pdf.section("Outcome", 30)
+    held = [(r["index"], it.get("reference_clamped_s")) for r, it in zip(rows, iterations, strict=True)]
+    warnings = [("Warning", w["detail"]) for w in clamp_warnings(held)]
+    if warnings:
+        pdf.key_values(warnings)
     if not rows:
         pdf.note("No iterations recorded in this session.")
     elif summary is None:

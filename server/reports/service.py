@@ -49,6 +49,7 @@ def _iteration(it: SessionIteration, *, with_traces: bool) -> dict[str, Any]:
         "force_error_rms_n": it.force_error_rms_n,
         "true_force_error_rms_n": it.true_force_error_rms_n,
         "stopped": it.stopped,
+        "reference_clamped_s": it.reference_clamped_s,
         "parameters": dict(it.parameters or {}),
         "metrics": _metrics(it),
     }

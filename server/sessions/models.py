@@ -73,6 +73,9 @@ class SessionIteration(Base):
     true_force_error_rms_n: Mapped[float | None] = mapped_column(Double)
     parameters: Mapped[dict[str, Any]] = mapped_column(JSON)
     stopped: Mapped[bool] = mapped_column(default=False)
+    # Seconds the commanded reference was held at the plate's edge (the prescription did not fit
+    # on the plate there); rows written before the column existed read 0.
+    reference_clamped_s: Mapped[float] = mapped_column(Double, default=0.0, server_default="0")
     traces: Mapped[dict[str, np.ndarray]] = mapped_column(ArrayBundle, deferred=True)
     # The learner's state after this iteration, kept on the newest iteration only (a resume needs
     # no other, and a learner's state may grow with every iteration it has seen).

@@ -65,5 +65,40 @@ def iteration_fields(record: dict[str, Any]) -> dict[str, Any]:
         "true_force_error_rms_n": finite_or_none(record.get("true_force_error_rms_n")),
         "parameters": jsonable(record.get("parameters") or {}),
         "stopped": bool(record.get("stopped", False)),
+        "reference_clamped_s": finite_or_none(record.get("reference_clamped_s")) or 0.0,
         "traces": traces_of(record),
     }
+
+
+def _index_ranges(indices: list[int]) -> str:
+    """``[2, 3, 4, 7]`` -> ``"2–4, 7"``."""
+    parts: list[str] = []
+    start = prev = indices[0]
+    for i in [*indices[1:], None]:
+        if i is not None and i == prev + 1:
+            prev = i
+            continue
+        parts.append(str(start) if start == prev else f"{start}–{prev}")
+        if i is not None:
+            start = prev = i
+    return ", ".join(parts)
+
+
+def clamp_warnings(iterations: list[tuple[int, float]]) -> list[dict[str, Any]]:
+    """The session's warnings from its iterations' ``(index, reference_clamped_s)``: one
+    ``reference_clamped`` warning naming every iteration whose reference was held at the plate's
+    edge (the schema is :class:`~server.sessions.schemas.SessionWarning`); [] when none was."""
+    held = [(i, s) for i, s in iterations if s is not None and s > 0.0]
+    if not held:
+        return []
+    indices = sorted(i for i, _ in held)
+    longest = max(s for _, s in held)
+    if len(held) == 1:
+        where = f"for {longest:.2f} s in iteration {indices[0]}"
+    else:
+        where = f"in iterations {_index_ranges(indices)} (for up to {longest:.2f} s)"
+    detail = (
+        f"The reference was held at the plate's edge {where}: the prescribed force cannot be fully "
+        "delivered there. A reach further from the edge, or a smaller force, fits the plate."
+    )
+    return [{"warning": "reference_clamped", "detail": detail, "iterations": indices, "longest_s": longest}]

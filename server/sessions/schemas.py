@@ -45,12 +45,32 @@ class IterationRead(Schema):
     true_force_error_rms_n: float | None = Field(description="The same without sensor noise [N].")
     parameters: dict[str, Any] = Field(description="The learner's parameters after this iteration.")
     stopped: bool = Field(description="The iteration was cut short by a stop.")
+    reference_clamped_s: float = Field(
+        default=0.0,
+        ge=0.0,
+        description="How long the commanded reference was held at the plate's edge [s]: the prescribed "
+        "force could not be fully delivered then (0 when the reference stayed on the plate).",
+    )
     created_at: datetime
 
 
 class IterationDetail(IterationRead):
     traces: dict[str, list[Any]] = Field(
         description="Full-rate traces: t_s (n,), and x_m, x_r_m, x_h_m, f_h_n, f_true_n, f_d_n (n, dims)."
+    )
+
+
+class SessionWarning(Schema):
+    """Something the therapist should know about a session that did not stop it."""
+
+    warning: Literal["reference_clamped"] = Field(
+        description="A machine-readable code. `reference_clamped`: the reference the learner asked for "
+        "left the plate and was held at its edge, so the prescription could not be fully delivered."
+    )
+    detail: str = Field(description="What happened, for a person.")
+    iterations: list[int] = Field(description="The iterations it concerns.")
+    longest_s: float = Field(
+        ge=0.0, description="The longest time the reference was held in one iteration [s]."
     )
 
 
@@ -75,6 +95,9 @@ class SessionRead(Schema):
     started_at: datetime | None
     finished_at: datetime | None
     iterations: list[IterationRead] = Field(description="Every completed iteration, in order.")
+    warnings: list[SessionWarning] = Field(
+        default_factory=list, description="What the therapist should know about the session's iterations."
+    )
 
 
 class SessionDetail(SessionRead):

@@ -20,7 +20,15 @@ from server.patients import service as patients
 from server.patients.models import Patient
 from server.prescriptions.models import Prescription
 from server.sessions.models import ACTIVE_STATUSES, SessionIteration, TherapySession
-from server.sessions.schemas import IterationDetail, IterationRead, SessionCreate, SessionDetail, SessionRead
+from server.sessions.records import clamp_warnings
+from server.sessions.schemas import (
+    IterationDetail,
+    IterationRead,
+    SessionCreate,
+    SessionDetail,
+    SessionRead,
+    SessionWarning,
+)
 from server.trajectories import service as trajectories
 
 RESUMABLE = ("interrupted", "stopped")
@@ -177,6 +185,9 @@ def _read_fields(sess: TherapySession, its: list[SessionIteration]) -> dict[str,
         started_at=sess.started_at,
         finished_at=sess.finished_at,
         iterations=[IterationRead.model_validate(i) for i in its],
+        warnings=[
+            SessionWarning(**w) for w in clamp_warnings([(i.index, i.reference_clamped_s) for i in its])
+        ],
     )
 
 
