@@ -147,7 +147,7 @@ def api(server: ServerProcess, user: tuple[str, str]) -> httpx.Client:
     return server.client(server.token(*user))
 
 
-def make_patient(page: Page, code: str, duration_s: str = "1.5") -> None:
+def make_patient(page: Page, code: str, duration_s: str = "1.5", goal_mm: str | None = None) -> None:
     p = page.page
     p.get_by_role("button", name="New patient").click()
     p.get_by_label("Patient code").fill(code)
@@ -155,6 +155,8 @@ def make_patient(page: Page, code: str, duration_s: str = "1.5") -> None:
     p.get_by_label("Birth year").fill("1961")
     p.get_by_label("Affected side").select_option("left")
     p.get_by_label("Movement duration [s]").fill(duration_s)
+    if goal_mm is not None:
+        p.get_by_label("Goal x [mm]").fill(goal_mm)
     p.get_by_label("Speed variation").fill("0")
     p.get_by_role("button", name="Create patient").click()
     p.wait_for_selector("#panel-prescriptions:not([hidden])")
@@ -274,6 +276,39 @@ def test_a_therapist_runs_a_session_from_the_dashboard(browser: Any, server: Ser
             row.get_by_role("button", name="report (PDF)").click()
         assert Path(dl.value.path()).read_bytes()[:5] == b"%PDF-"
         page.shot("dashboard-07-history")
+        assert page.errors == []
+    finally:
+        page.close()
+
+
+def test_a_prescription_the_plate_cannot_hold_shows_a_notice(browser: Any, server: ServerProcess) -> None:
+    """A reach to 330 mm with a 5 N assist needs the handle 5 cm ahead of the hand, past the 342 mm
+    plate: the session runs, and the session view says where the force could not be delivered."""
+    page = Page(browser, server)
+    p = page.page
+    try:
+        page.login(THERAPIST)
+        make_patient(page, "P-400", duration_s="1.0", goal_mm="330")
+        p.get_by_label("Name", exact=True).fill("Assistive constant 5 N")
+        p.get_by_label("Assistive").check()
+        p.get_by_label("Magnitude profile").select_option("constant")
+        p.get_by_label("Force F [N]").fill("5")
+        page.wait_text("#rx-peak", "Peak 5.0 N")
+        p.get_by_role("button", name="Save prescription").click()
+        page.wait_text("#rx-table", "Assistive constant 5 N")
+        p.get_by_role("tab", name="Session").click()
+        assert not p.locator("#iter-warning").is_visible()
+        p.get_by_label("Iterations").fill("3")
+        p.get_by_label("As fast as possible").check()
+        p.get_by_role("button", name="Start session").click()
+        page.wait_text("#live-progress-text", "completed", timeout=60)
+        notice = page.wait_text("#iter-warning", "plate's edge", "cannot be fully delivered")
+        assert p.locator("#iter-warning").is_visible()
+        with api(server, THERAPIST) as c_api:
+            pid = next(x["id"] for x in c_api.get("/patients").json()["items"] if x["code"] == "P-400")
+            sess = c_api.get(f"/patients/{pid}/sessions").json()["items"][0]
+        assert sess["status"] == "completed" and notice == sess["warnings"][0]["detail"]
+        page.shot("dashboard-12-plate-edge-notice")
         assert page.errors == []
     finally:
         page.close()

@@ -459,7 +459,15 @@ function resetLive(last) {
   $("live-progress-text").textContent = last ? `No session running. Last: session ${last.id}, ${last.status}.` : "No session running.";
   $("force-readout").textContent = "f_h — N · f_d — N";
   $("iter-readout").textContent = "";
+  renderWarnings([]);
   $("live-conn").textContent = "";
+}
+
+// The session's warnings (e.g. the reference held at the plate's edge): a notice beside the chart, not a stop.
+function renderWarnings(warnings) {
+  const el = $("iter-warning");
+  el.textContent = (warnings || []).map((w) => w.detail).join(" ");
+  el.hidden = !el.textContent;
 }
 
 function watchSession(s) {
@@ -468,6 +476,7 @@ function watchSession(s) {
   state.liveSession = s;
   for (const it of s.iterations || []) state.summaries.set(it.index, it);
   iterationPlot($("iter-plot"), [...state.summaries.values()]);
+  renderWarnings(s.warnings);
   $("stop-button").disabled = !(s.status === "running" || s.status === "queued");
   $("live-progress-text").textContent = `Session ${s.id}: ${s.status}…`;
   $("live-card").classList.add("running");
@@ -493,6 +502,7 @@ async function refreshSummaries() {
     const s = await api(`/sessions/${state.liveSession.id}`);
     for (const it of s.iterations) state.summaries.set(it.index, it);
     iterationPlot($("iter-plot"), [...state.summaries.values()]);
+    renderWarnings(s.warnings);
   } catch { /* the stream reports */ }
 }
 
@@ -513,6 +523,7 @@ function onState(d) {
   for (const s of d.summaries || []) state.summaries.set(s.index, { ...(state.summaries.get(s.index) || {}), ...s });
   const sums = [...state.summaries.values()].sort((a, b) => a.index - b.index);
   iterationPlot($("iter-plot"), sums);
+  if (d.warnings) renderWarnings(d.warnings);
   const last = sums.filter((s) => !s.stopped).pop();
   $("iter-readout").textContent = last
     ? `Iteration ${last.index}: performance index ${fmt(last.performance_index, 4)} · force error ${fmt(last.force_error_rms_n, 2)} N RMS`
