@@ -1014,7 +1014,9 @@ class Best:
         # keeps it for the whole movement), and the tracking-error ILC below would integrate it
         # every iteration (a 1-D constant law, f_d(0) != 0, walked the reference's start off to the
         # plate's edge). Here x_h^ already starts at x0, and with f_d(0) = 0 this is a no-op.
-        x = clamp_to_workspace(x)
+        target = clamp_to_workspace(x)
+        held = np.any(target != x, axis=1)  # where the prescription would take the target off the plate
+        x = target
         d0 = self._x0(task, state) - x[0]
         if d0.any():
             x = x + np.multiply.outer(self._taper(phase, state["n_basis"]), d0)
@@ -1032,9 +1034,11 @@ class Best:
             # the impedance loop's own repeatable tracking error, learned phase by phase (at a
             # steady tempo only: it was measured at one tempo and would be wrong at another)
             x = x - np.asarray(state["comp"], dtype=float).reshape(n, task.dims)
-        return Plan({"kind": "samples", "phase": phase, "x": x, "duration_s": task.iteration_s,
-                     "tracking": tracking, "x_h": xh, "stiffness": K.tolist(), "prescribed": not ident},
-                    not ident, "identification" if ident else "learning", params)
+        plan = {"kind": "samples", "phase": phase, "x": x, "duration_s": task.iteration_s,
+                "tracking": tracking, "x_h": xh, "stiffness": K.tolist(), "prescribed": not ident}
+        if held.any():
+            plan["held"] = held  # (the session reports the time: reference_clamped_s)
+        return Plan(plan, not ident, "identification" if ident else "learning", params)
 
     def update(self, task: Task, state: dict[str, Any], meas: Measurement) -> dict[str, Any]:
         state = dict(state)
