@@ -204,7 +204,7 @@ class SessionRun:
             "phase": prep.plan.phase,
             "duration_s": float(res.time[-1] - res.time[0]),
             # int ||weight f_e|| dt (performance_index), from the squared norms already at hand
-            "performance_index": float(np.trapezoid(abs(weight) * np.sqrt(e2), res.time)),
+            "performance_index": abs(weight) * _trapezoid(np.sqrt(e2), res.time),
             "force_error_rms_n": float(np.sqrt(e2.mean())),
             "true_force_error_rms_n": float(np.sqrt(e2_true.mean())),
             "parameters": _jsonable(prep.plan.parameters),
@@ -281,6 +281,11 @@ class SessionRun:
             "t_s": t[::step].tolist(),
             "x_m": x[::step].tolist(),
         }
+
+
+def _trapezoid(y: np.ndarray, t: np.ndarray) -> float:
+    """``np.trapezoid(y, t)`` for a 1-D ``y``, in three operations."""
+    return 0.5 * float(np.dot(np.diff(t), y[1:] + y[:-1]))
 
 
 def _clamped(
