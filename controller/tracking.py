@@ -209,8 +209,11 @@ def tracked_reference(
     def pll(ph_mid: float, xh_meas: list, phi: float, omega: float, tb: float) -> tuple[float, float]:
         """One update of the type-2 PLL from a block's detector reading at its mean phase."""
         at = read_int(ph_mid)
-        num = sum(at[j] * (xh_meas[j] - at[d + j]) for j in range(d))
-        den = sum(at[j] * at[j] for j in range(d))
+        num = den = 0.0
+        for j in range(d):
+            slope = at[j]
+            num += slope * (xh_meas[j] - at[d + j])
+            den += slope * slope
         delta = num / (den + eps)
         # the phase never runs backwards, nor faster than 2.5x the plan: a patient's tempo within a
         # movement is bounded, and a bad force reading (a wrong stiffness, a push) cannot send
@@ -313,7 +316,7 @@ def _row_reader(grid: NDArray[np.float64], table: NDArray[np.float64]):
         g0, last = float(grid[0]), grid.shape[0] - 2
         inv_h = (grid.shape[0] - 1) / (float(grid[-1]) - g0)
         k = table.shape[1]
-        if table.shape[0] * k <= 20000:  # a small table as one flat list of floats (a large one row by row)
+        if table.shape[0] * k <= 100_000:  # a table as one flat list of floats (a very large one row by row)
             flat = table.ravel().tolist()
 
             def read_small(ph: float) -> list:
