@@ -790,6 +790,8 @@ class Best:
         nk = 1 if dims == 1 else 3
         E = _K_MAPS[dims]  # (dims, dims, nk): row a maps d to the unknowns of f_a
         g = d.shape[0]
+        if g == 1:
+            return self._normal_one(dims, nb, d[0], st)
         dW = d * st["w"][None, :, None]
         S = np.swapaxes(dW, 1, 2) @ d  # (g, dims, dims)
         T = np.swapaxes(dW, 1, 2) @ st["f"]  # (g, dims, dims): T[:, b, a] = sum w d_b f_a
@@ -809,6 +811,37 @@ class Best:
                 M[:, blk, blk] = st["BWB"]
                 b[:, blk] = st["BWf"][:, a]
         return M, b
+
+    @staticmethod
+    def _normal_one(dims: int, nb: int, d: NDArray[np.float64], st: dict[str, Any]):
+        """:meth:`_normal` for one ``d`` (n, dims), its blocks written out (shaped (1, p, p), (1, p)).
+
+        With ``K = [[k0, k1], [k1, k2]]``, ``f_0 = -(k0 d_0 + k1 d_1)`` and ``f_1 = -(k1 d_0 + k2 d_1)``:
+        ``M_kk = [[S00, S01, 0], [S01, S00 + S11, S01], [0, S01, S11]]``,
+        ``b_k = -[T00, T10 + T01, T11]`` (``S = d^T W d``, ``T[b, a] = sum w d_b f_a``)."""
+        nk = 1 if dims == 1 else 3
+        p = nk + dims * nb
+        dW = d * st["w"][:, None]
+        S, T = dW.T @ d, dW.T @ st["f"]
+        M = np.zeros((p, p))
+        b = np.zeros(p)
+        if dims == 1:
+            M[0, 0], b[0] = S[0, 0], -T[0, 0]
+        else:
+            s00, s01, s11 = float(S[0, 0]), float(S[0, 1]), float(S[1, 1])
+            M[:3, :3] = ((s00, s01, 0.0), (s01, s00 + s11, s01), (0.0, s01, s11))
+            b[:3] = (-T[0, 0], -(T[1, 0] + T[0, 1]), -T[1, 1])
+        if nb:
+            C = d.T @ st["WB"]  # (dims, nb)
+            E = _K_MAPS[dims]
+            for a in range(dims):
+                blk = slice(nk + a * nb, nk + (a + 1) * nb)
+                cross = -(C.T @ E[a])  # (nb, nk)
+                M[blk, :nk] = cross
+                M[:nk, blk] = cross.T
+                M[blk, blk] = st["BWB"]
+                b[blk] = st["BWf"][:, a]
+        return M[None], b[None]
 
     def _solve_normal(self, task: Task, state, M, b, fWf: float, w_sum: float):
         """Solve the normal equations with the weak prior on K: (K, zeta, residual) per batch row."""
