@@ -466,7 +466,7 @@ def _bin_average(t: NDArray[np.float64], arrays: list[NDArray[np.float64]], n_bi
     """Average samples into ``n_bins`` equal time bins (an anti-aliased decimation).
 
     ``t`` is increasing, so each bin is a run of consecutive samples: ``reduceat`` sums them."""
-    edges = np.linspace(t[0], t[-1] + 1e-12, n_bins + 1)
+    edges = t[0] + np.arange(n_bins + 1) * ((t[-1] + 1e-12 - t[0]) / n_bins)  # (np.linspace, cheaper)
     # sample i is in bin k when edges[k] <= t_i < edges[k + 1]: bin k starts at the first t_i >= edges[k]
     bounds = np.searchsorted(t, edges, side="left")
     counts = np.diff(bounds)
@@ -689,6 +689,9 @@ class Best:
         B^T W f (nb, dims) and f^T W f."""
         data = state["data"]
         phase, x, f, w = (np.concatenate([np.asarray(it[k], dtype=float) for it in data]) for k in ("phase", "x", "f", "w"))
+        if n_basis == 0:  # no basis: only f^T W f
+            return {"phase": phase, "x": x, "f": f, "w": w, "WB": np.zeros((phase.shape[0], 0)), "BWB": np.zeros((0, 0)),
+                    "BWf": np.zeros((0, f.shape[1])), "fWf": float(np.einsum("i,ij,ij->", w, f, f))}
         parts = [Best._entry_products(it, n_basis) for it in data]
         return {"phase": phase, "x": x, "f": f, "w": w, "WB": np.concatenate([p[0] for p in parts]),
                 "BWB": sum(p[1] for p in parts), "BWf": sum(p[2] for p in parts), "fWf": float(sum(p[3] for p in parts))}
@@ -1025,7 +1028,7 @@ class Best:
         xh = self.intended(task, state, phase)
         ident = self._identifying(state)
         K = np.asarray(state["K"]) if state["K"] is not None else np.eye(task.dims) * state["K0"]
-        Kinv = np.linalg.inv(K)
+        Kinv = np.array([[1.0 / float(K[0, 0])]]) if task.dims == 1 else np.linalg.inv(K)
         x = xh.copy()
         if ident:
             # a small known perturbation the phase basis cannot express, so that iteration 1 alone

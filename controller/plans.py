@@ -113,13 +113,14 @@ def _clamped_spline(phase: NDArray[np.float64], xs: NDArray[np.float64], at: NDA
     # each piece as a cubic in s in [0, 1]: x = y0 + c1 s + c2 s^2 + c3 s^3 (slopes times h)
     m = slopes * h
     dy = xs[1:] - xs[:-1]
-    coef = np.stack([xs[:-1], m[:-1], 3.0 * dy - 2.0 * m[:-1] - m[1:], m[:-1] + m[1:] - 2.0 * dy])
+    c2 = 3.0 * dy - 2.0 * m[:-1] - m[1:]
     if at.shape == phase.shape and float(np.max(np.abs(at - phase))) <= 1e-12:
         # sampled at its own knots (an iteration as long as planned, at the plan's rate)
         ddx = np.empty_like(xs)
-        ddx[:-1] = 2.0 * coef[2]
-        ddx[-1] = 2.0 * coef[2, -1] + 6.0 * coef[3, -1]
+        ddx[:-1] = 2.0 * c2
+        ddx[-1] = 2.0 * c2[-1] + 6.0 * (m[-2] + m[-1] - 2.0 * dy[-1])
         return xs.copy(), slopes, ddx / (h * h)
+    coef = np.stack([xs[:-1], m[:-1], c2, m[:-1] + m[1:] - 2.0 * dy])
     pos = (at - phase[0]) / h
     i = np.clip(pos.astype(np.intp), 0, n - 2)
     s = np.repeat((pos - i)[:, None], xs.shape[1], axis=1)
