@@ -182,8 +182,10 @@ def main() -> int:
     print("(c) learner update [ms] after the first / the last iteration (target <= 1 ms); plan [ms] beside")
     print(f"  {'session':34s} {'method':16s} {'update 1st':>10s} {'update last':>11s} {'plan 1st':>9s} {'plan last':>9s}")
     for r in update_times():
+        worst = max((r[k] for k in ("update_first_s", "update_last_s") if r.get(k) is not None), default=0.0)
+        flag = "" if worst <= 1e-3 else "  > target"
         print(f"  {r['session']:34s} {r['method']:16s} {_ms(r.get('update_first_s')):>10s} "
-              f"{_ms(r.get('update_last_s')):>11s} {_ms(r.get('plan_first_s')):>9s} {_ms(r.get('plan_last_s')):>9s}")
+              f"{_ms(r.get('update_last_s')):>11s} {_ms(r.get('plan_first_s')):>9s} {_ms(r.get('plan_last_s')):>9s}{flag}")
     print(f"bench: {time.perf_counter() - started:.1f} s")
     return 0
 
