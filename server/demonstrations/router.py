@@ -86,6 +86,8 @@ _UPLOAD_OPENAPI = {
     "/patients/{patient_id}/demonstrations",
     response_model=DemonstrationPage,
     summary="The patient's demonstrations",
+    description="Each with its current `warnings`: where it disagrees markedly with the patient's other "
+    "demonstrations (start, goal, duration), recomputed on every read, so they follow deletions.",
 )
 def list_demonstrations(
     patient: PatientDep,
@@ -94,7 +96,9 @@ def list_demonstrations(
     samples: Annotated[bool, Query(description="Include t_s and x_m.")] = True,
 ) -> DemonstrationPage:
     items, total = service.list_for(db, patient, limit=page.limit, offset=page.offset)
-    return DemonstrationPage(items=[service.to_read(d, samples=samples) for d in items], total=total)
+    return DemonstrationPage(
+        items=[service.to_read(d, samples=samples, warnings=w) for d, w in items], total=total
+    )
 
 
 @router.post(
@@ -123,18 +127,21 @@ def upload_demonstration(
 def record_demonstrations(
     patient: PatientDep, body: RecordRequest, db: DbDep, user: CurrentUser
 ) -> list[DemonstrationRead]:
-    return [service.to_read(d) for d in service.record(db, user, patient, body.count, body.seed)]
+    return [
+        service.to_read(d, warnings=w) for d, w in service.record(db, user, patient, body.count, body.seed)
+    ]
 
 
 @router.get(
     "/patients/{patient_id}/demonstrations/{demonstration_id}",
     response_model=DemonstrationRead,
-    summary="One demonstration with its samples",
+    summary="One demonstration with its samples and current warnings",
 )
 def get_demonstration(
     patient: PatientDep, demonstration_id: Annotated[int, Path(ge=1)], db: DbDep
 ) -> DemonstrationRead:
-    return service.to_read(service.get_for(db, patient, demonstration_id))
+    d, warnings = service.get_with_warnings(db, patient, demonstration_id)
+    return service.to_read(d, warnings=warnings)
 
 
 @router.delete(

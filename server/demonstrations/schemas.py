@@ -57,10 +57,11 @@ class DemonstrationRead(Schema):
     x_m: list[list[float]] | None = None
     warnings: list[DemonstrationWarning] = Field(
         default_factory=list,
-        description="Set in an upload's response: where this demonstration disagrees markedly with the "
-        "patient's other demonstrations (without others: with the patient's profile) in start, goal or "
-        "duration. It is stored all the same; a learner built on demonstrations averages them, so a "
-        "therapist should check it is this patient's movement.",
+        description="Where this demonstration disagrees markedly with the patient's other demonstrations "
+        "(without others: with the patient's profile) in start, goal or duration, as they stand now: "
+        "recomputed on every read, so deleting the odd one out clears the flags it caused. It is stored "
+        "all the same; a learner built on demonstrations averages them, so a therapist should check it "
+        "is this patient's movement.",
     )
 
 

@@ -4,10 +4,11 @@ workspace, the patient's number of axes) and stored as arrays."""
 from __future__ import annotations
 
 import secrets
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.audit import service as audit
@@ -33,22 +34,37 @@ def check(t_s: Any, x_m: Any, dims: int, *, field: str) -> tuple[np.ndarray, np.
         raise controller_error(exc, "demonstration", field) from exc
 
 
-def consistency(db: Session, patient: Patient, t: np.ndarray, x: np.ndarray) -> list[dict[str, Any]]:
-    """Where ``(t, x)`` disagrees markedly with the patient's stored demonstrations (without any:
-    with the patient's profile), as ``[{field, message, value, reference}]``."""
+def _profile_reference(patient: Patient) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """``(start, goal, duration)`` of the patient's profile movement, or None if the core refuses it
+    (a profile the core refuses is reported where it is used, not here)."""
     from controller.errors import InputError
     from controller.patient import parse_patient
+
+    try:
+        model = parse_patient(patient.virtual_patient, patient.dims)
+    except InputError:
+        return None
+    return (model.start, model.goal, model.duration_s)
+
+
+def current_warnings(patient: Patient, demos: Sequence[Demonstration]) -> dict[int, list[dict[str, Any]]]:
+    """Each of the patient's demonstrations' warnings as they stand now, by id: where it disagrees
+    markedly with all the patient's *other* demonstrations (leave one out; a lone demonstration is
+    compared with the patient's profile), as ``[{field, message, value, reference}]``.
+
+    Recomputed from the stored samples on every read rather than stored: deleting or adding a
+    demonstration changes the others' medians, so a stored flag would go stale. The check reads
+    only each demonstration's first and last samples, so it costs nothing next to loading them.
+    ``demos`` must be all of the patient's demonstrations (:func:`all_for`), not one page of them.
+    """
     from controller.validation import demonstration_consistency
 
-    others = [(d.t_s, d.x_m) for d in all_for(db, patient.id)]
-    reference = None
-    if not others:
-        try:
-            model = parse_patient(patient.virtual_patient, patient.dims)
-            reference = (model.start, model.goal, model.duration_s)
-        except InputError:  # a profile the core refuses is reported where it is used, not here
-            reference = None
-    return demonstration_consistency(t, x, others, reference=reference)
+    pairs = [(d.t_s, d.x_m) for d in demos]
+    reference = _profile_reference(patient) if len(pairs) == 1 else None
+    return {
+        d.id: demonstration_consistency(d.t_s, d.x_m, pairs[:i] + pairs[i + 1 :], reference=reference)
+        for i, d in enumerate(demos)
+    }
 
 
 def to_read(
@@ -108,16 +124,19 @@ def _add(
 def upload(
     db: Session, user: User, patient: Patient, t_s: Any, x_m: Any, *, source: str
 ) -> tuple[Demonstration, list[dict[str, Any]]]:
-    """Store an uploaded demonstration; returns it and where it disagrees with the patient's others."""
+    """Store an uploaded demonstration; returns it and where it disagrees with the patient's others
+    (the same warnings a later read of it gives while the others do not change)."""
     t, x = check(t_s, x_m, patient.dims, field="csv" if source == "csv" else "")
-    warnings = consistency(db, patient, t, x)
     d = _add(db, user, patient, t, x, source)
     db.commit()
-    return d, warnings
+    return d, current_warnings(patient, all_for(db, patient.id))[d.id]
 
 
-def record(db: Session, user: User, patient: Patient, count: int, seed: int | None) -> list[Demonstration]:
-    """Record ``count`` free movements of the virtual patient (all or none are stored)."""
+def record(
+    db: Session, user: User, patient: Patient, count: int, seed: int | None
+) -> list[tuple[Demonstration, list[dict[str, Any]]]]:
+    """Record ``count`` free movements of the virtual patient (all or none are stored); each with
+    its current warnings."""
     from controller.errors import InputError
     from controller.patient import record_demonstrations
 
@@ -131,14 +150,21 @@ def record(db: Session, user: User, patient: Patient, count: int, seed: int | No
         t, x = check(t, x, patient.dims, field="")
         out.append(_add(db, user, patient, t, x, "recorded", seed))
     db.commit()
-    return out
+    warnings = current_warnings(patient, all_for(db, patient.id))
+    return [(d, warnings[d.id]) for d in out]
 
 
-def list_for(db: Session, patient: Patient, *, limit: int, offset: int) -> tuple[list[Demonstration], int]:
-    q = select(Demonstration).where(Demonstration.patient_id == patient.id)
-    total = db.scalar(select(func.count()).select_from(q.subquery())) or 0
-    rows = db.scalars(q.order_by(Demonstration.id).limit(limit).offset(offset)).all()
-    return list(rows), total
+def list_for(
+    db: Session, patient: Patient, *, limit: int, offset: int
+) -> tuple[list[tuple[Demonstration, list[dict[str, Any]]]], int]:
+    """One page of the patient's demonstrations, each with its current warnings, and the total.
+
+    One query loads all of the patient's demonstrations (samples are columns of the row, so no
+    query per demonstration): every one's warnings depend on all the others, not only the page's.
+    A patient has a handful of demonstrations; the page is cut here."""
+    demos = all_for(db, patient.id)
+    warnings = current_warnings(patient, demos)
+    return [(d, warnings[d.id]) for d in demos[offset : offset + limit]], len(demos)
 
 
 def all_for(db: Session, patient_id: int) -> list[Demonstration]:
@@ -147,6 +173,14 @@ def all_for(db: Session, patient_id: int) -> list[Demonstration]:
             select(Demonstration).where(Demonstration.patient_id == patient_id).order_by(Demonstration.id)
         )
     )
+
+
+def get_with_warnings(
+    db: Session, patient: Patient, demonstration_id: int
+) -> tuple[Demonstration, list[dict[str, Any]]]:
+    """One of the patient's demonstrations (or a 404) with its current warnings."""
+    d = get_for(db, patient, demonstration_id)
+    return d, current_warnings(patient, all_for(db, patient.id))[d.id]
 
 
 def get_for(db: Session, patient: Patient, demonstration_id: int) -> Demonstration:
