@@ -1,10 +1,11 @@
 """One session, iteration by iteration: plan -> simulate -> measure -> learn.
 
 :class:`SessionRun` is what the server's session runner and ``phri simulate`` drive. It keeps
-no hidden state beyond the learner's JSON state and the count of completed iterations, so a
-session resumes exactly after a restart: ``SessionRun(scenario, learner_state=saved)``.
-The random draws of iteration ``j`` come from ``default_rng([seed, j])``, so a resumed session
-sees the same patient as an uninterrupted one.
+no hidden state beyond the learner's JSON state, the count of completed iterations and the count
+of safety halts in a row, so a session resumes exactly after a restart:
+``SessionRun(scenario, learner_state=saved)``. The random draws of iteration ``j`` come from
+``default_rng([seed, j])`` (its ``a``-th retry after a safety halt from ``default_rng([seed, j, a])``),
+so a resumed session sees the same patient as an uninterrupted one.
 
 Two ways to run an iteration:
 
@@ -72,11 +73,15 @@ class SessionRun:
                 raise InputError("learner_state", f"is not a saved state of {sc.method}")
             self._state = copy.deepcopy(learner_state)
             self.completed = int(learner_state.get("_completed", 0))
+            # safety halts in a row before the state was saved: a resumed session keeps counting
+            # them (MAX_CONSECUTIVE_HALTS) and draws its next retry as the uninterrupted one would
+            self.consecutive_halts = int(self._state.pop("_consecutive_halts", 0))
         else:
             self._state = self.learner.init(self.task, sc.options)
             if sc.warm_start:
                 self._state = self._warm(self._state, sc.warm_start)
             self.completed = 0
+            self.consecutive_halts = 0
         self.total = sc.iterations
         self._plan_memo: tuple | None = None
 
@@ -105,7 +110,7 @@ class SessionRun:
 
     def _rng(self, index: int) -> np.random.Generator:
         # a retry after a safety halt is another movement of the patient, not a replay of the same one
-        attempt = getattr(self, "consecutive_halts", 0)
+        attempt = self.consecutive_halts
         key = [self.scenario.seed, index] if attempt == 0 else [self.scenario.seed, index, attempt]
         return np.random.default_rng(key)
 
@@ -177,7 +182,7 @@ class SessionRun:
     def _complete(self, prep: PreparedIteration, res: IterationResult) -> dict[str, Any]:
         record = self._record(prep, res)
         if res.stopped and res.stop_reason != "stop":
-            self.consecutive_halts = getattr(self, "consecutive_halts", 0) + 1
+            self.consecutive_halts += 1
             record["consecutive_halts"] = self.consecutive_halts
             if self.consecutive_halts >= self.MAX_CONSECUTIVE_HALTS:
                 raise SafetyLimitError(
@@ -237,9 +242,13 @@ class SessionRun:
         return self._state
 
     def learner_state(self) -> dict[str, Any]:
-        """The learner's state as JSON (pass back as ``learner_state=`` to resume)."""
+        """The learner's state as JSON (pass back as ``learner_state=`` to resume), with the
+        session's own counters: ``_completed`` iterations and ``_consecutive_halts``, the safety
+        halts in a row since the last completed iteration (a halted iteration leaves the learner
+        as it was, so a state saved after a halt differs from the one before only in this count)."""
         state = _jsonable(self._state)  # a learner may keep arrays in memory; the saved state is JSON
         state["_completed"] = self.completed
+        state["_consecutive_halts"] = self.consecutive_halts
         return state
 
     def estimates(self) -> dict[str, Any]:
