@@ -430,3 +430,139 @@ def test_session_warnings_name_the_iterations_held_at_the_edge() -> None:
     (many,) = clamp_warnings([(i, 0.1 * (i % 4 != 0)) for i in range(1, 10)])
     assert many["iterations"] == [1, 2, 3, 5, 6, 7, 9]
     assert "in iterations 1–3, 5–7, 9 (for up to 0.10 s)" in many["detail"]
+
+
+# -- safety halts in a row survive a restart -------------------------------------------------------
+
+
+class _CountingPacer:
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def run_iteration(self, run: Any, stop: threading.Event) -> dict[str, Any]:
+        self.calls += 1
+        return run.run_iteration()
+
+
+def _halts_in_db(app: Any, session_id: int) -> int:
+    from server.sessions.models import TherapySession
+
+    with app.state.db.session(write=False) as s:
+        return int(s.get(TherapySession, session_id).consecutive_halts)
+
+
+def test_safety_halts_before_a_restart_still_count_after_the_resume(api, settings) -> None:
+    """A patient whose 0.3 m reach takes 0.25 s pulls the handle off the nominal reference with more
+    than 20 N: the supervisor halts every attempt (the core's own halts, no stand-in). Halted twice,
+    then the server is killed and restarted: the resumed session gives up at its first halt (the
+    third in a row), not after three more. The restarted server computes in its worker processes, so
+    the count also crosses the process boundary."""
+    _, h = api.therapist()
+    motion = {"kind": "minimum_jerk", "start_m": [0.02], "goal_m": [0.32], "duration_s": 0.25}
+    p = api.patient(h, virtual_patient={"stiffness_n_per_m": 100.0, "sensor_noise_n": 0.5, "motion": motion})
+    rx = api.prescription(
+        h, p["id"], name="free", mode="none", profile={"kind": "constant", "magnitude_n": 0.0}
+    )
+
+    straight = api.wait(h, api.start_session(h, p["id"], rx["id"], method="fixed-impedance", seed=4)["id"])
+    assert straight["status"] == "stopped" and straight["completed_iterations"] == 0
+    assert "3 iterations in a row" in straight["error"], straight["error"]
+    assert _halts_in_db(api.app, straight["id"]) == 3
+
+    gate = GatedPacer(allow=2)
+    api.app.state.runner.pacers["fast"] = gate
+    s = api.start_session(h, p["id"], rx["id"], method="fixed-impedance", seed=4)
+    assert gate.blocked.wait(30)
+    assert _halts_in_db(api.app, s["id"]) == 2 and api.session(h, s["id"])["status"] == "running"
+
+    restarted_settings = make_settings(settings.database_url, settings.data_dir, runner_processes=True)
+    with TestClient(build_app(restarted_settings)) as restarted:
+        assert restarted.get(f"/api/v1/sessions/{s['id']}", headers=h).json()["status"] == "interrupted"
+        counting = _CountingPacer()
+        restarted.app.state.runner.pacers["fast"] = counting
+        assert restarted.post(f"/api/v1/sessions/{s['id']}/resume", headers=h).status_code == 202
+        deadline = time.monotonic() + 90
+        while (done := restarted.get(f"/api/v1/sessions/{s['id']}", headers=h).json())["status"] not in FINAL:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        assert done["status"] == "stopped" and done["completed_iterations"] == 0
+        assert "3 iterations in a row" in done["error"], done["error"]
+        assert counting.calls == 1  # one attempt after the restart: the third halt in a row
+        assert _halts_in_db(restarted.app, s["id"]) == 3
+    gate.release()
+    api.app.state.runner.wait_idle(30)
+    assert api.session(h, s["id"])["status"] == "stopped"  # the old process wrote nothing more
+
+
+def test_a_completed_iteration_zeroes_the_stored_halt_count(api) -> None:
+    from server.sessions.runner import controller_run
+
+    h, pid, rxid = _setup(api)
+    seen = {"halted": 0}
+
+    class HaltsOnce:
+        def __init__(self, inner: Any) -> None:
+            self.inner = inner
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self.inner, name)
+
+        def run_iteration(self) -> dict[str, Any]:
+            if self.inner.completed == 1 and not seen["halted"]:
+                seen["halted"] = _halts_in_db(api.app, sid) + 1  # the supervisor halts iteration 2
+                return {"index": 2, "stopped": True, "stop_reason": "speed", "traces": {}}
+            if self.inner.completed == 1:
+                seen["stored"] = _halts_in_db(api.app, sid)  # before the retry: the halt is stored
+            return self.inner.run_iteration()
+
+    api.app.state.runner.run_factory = lambda sc, st: HaltsOnce(controller_run(sc, st))
+    gate = GatedPacer(allow=1)
+    api.app.state.runner.pacers["fast"] = gate
+    sid = api.start_session(h, pid, rxid, iterations=3)["id"]
+    assert gate.blocked.wait(30)
+    gate.release()
+    done = api.wait(h, sid)
+    assert done["status"] == "completed" and seen == {"halted": 1, "stored": 1}
+    assert _halts_in_db(api.app, sid) == 0
+
+
+# -- the session warning's threshold ---------------------------------------------------------------
+
+
+def test_a_hold_at_the_edge_shorter_than_20_ms_is_kept_but_not_warned_about() -> None:
+    from server.sessions.records import CLAMP_WARNING_MIN_S, clamp_warnings
+
+    assert CLAMP_WARNING_MIN_S == 0.020
+    assert clamp_warnings([(1, 0.001), (2, 0.019)]) == []  # grazes of the edge: 1 and 19 ticks
+    (w,) = clamp_warnings([(1, 0.001), (2, 20 / 1000), (3, 0.019), (4, 0.25)])
+    assert w["iterations"] == [2, 4] and w["longest_s"] == 0.25
+    assert "in iterations 2, 4 (for up to 0.25 s)" in w["detail"]
+    (one,) = clamp_warnings([(1, 0.005), (2, 0.021)])
+    assert one["iterations"] == [2] and "for 0.02 s in iteration 2:" in one["detail"]
+
+
+def test_the_session_warning_needs_a_20_ms_hold_while_each_iteration_keeps_the_exact_time(api) -> None:
+    from server.sessions.runner import controller_run
+
+    h, pid, rxid = _setup(api)
+    held = {1: 0.001, 2: 0.019, 3: 0.02}
+
+    class Held:
+        def __init__(self, inner: Any) -> None:
+            self.inner = inner
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self.inner, name)
+
+        def run_iteration(self) -> dict[str, Any]:
+            record = self.inner.run_iteration()  # a reach the plate holds; the hold is set here
+            return {**record, "reference_clamped_s": held[record["index"]]}
+
+    api.app.state.runner.run_factory = lambda sc, st: Held(controller_run(sc, st))
+    done = api.wait(h, api.start_session(h, pid, rxid, iterations=3)["id"])
+    assert done["status"] == "completed", done["error"]
+    assert [it["reference_clamped_s"] for it in done["iterations"]] == [0.001, 0.019, 0.02]
+    (w,) = done["warnings"]
+    assert w["iterations"] == [3] and w["longest_s"] == 0.02
+    listed = api.client.get(f"/api/v1/patients/{pid}/sessions", headers=h).json()["items"][0]
+    assert listed["warnings"] == done["warnings"]

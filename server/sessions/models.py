@@ -45,6 +45,10 @@ class TherapySession(Base):
     stop_requested: Mapped[bool] = mapped_column(default=False)
     attempt: Mapped[int] = mapped_column(default=0)
     completed_iterations: Mapped[int] = mapped_column(default=0)
+    # Safety halts in a row since the last completed iteration (halted attempts are not stored):
+    # a resume carries it, so a restart neither allows MAX_CONSECUTIVE_HALTS more nor replays the
+    # draw of a retry that already halted.
+    consecutive_halts: Mapped[int] = mapped_column(default=0, server_default="0")
     error: Mapped[str | None] = mapped_column(Text)
     learner_options: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     # A reference, not a foreign key (it would make a cycle with learned_trajectories.session_id).

@@ -47,6 +47,7 @@ class SessionRunLike(Protocol):
 
     total: int
     completed: int
+    consecutive_halts: int  # safety halts in a row (keys the retry's draws; the third ends the session)
 
     def run_iteration(self) -> dict[str, Any]: ...
     def learner_state(self) -> dict[str, Any]: ...
@@ -125,6 +126,7 @@ class _Claim:
     completed: int
     scenario: dict[str, Any]
     learner_state: dict[str, Any] | None
+    consecutive_halts: int = 0
 
 
 class _Fenced(Exception):
@@ -270,13 +272,17 @@ class SessionRunner:
             raise RuntimeError(
                 f"the learner state resumes after {run.completed} iterations but {claim.completed} are stored"
             )
+        # The halts in a row before a restart (or a stop) still count, and the next retry draws the
+        # movement an uninterrupted session would (the core keys a retry's draws by this count).
+        halts = claim.consecutive_halts
+        run.consecutive_halts = halts
         pacer = self.pacers.get(claim.pace) or self.pacers["fast"]
         note = None
-        halts = 0
         while run.completed < run.total and not stop.is_set():
             try:
                 record = pacer.run_iteration(run, stop)
             except SafetyLimitError as exc:  # an in-process run counts its own halts
+                self._halted(claim, halts + 1)
                 note = f"the robot's safety supervisor ended the session: {exc.message}"
                 break
             if record.get("stopped"):
@@ -286,6 +292,7 @@ class SessionRunner:
                     break
                 # The robot's own safety halt: tried again, as the core's sessions do, up to a limit.
                 halts += 1
+                self._halted(claim, halts)
                 log.warning(
                     "session %s: iteration %s halted by the safety supervisor (%s)",
                     claim.session_id,
@@ -333,6 +340,7 @@ class SessionRunner:
             sess.started_at = sess.started_at or utcnow()
             sess.finished_at = None
             claim = _Claim(
+                consecutive_halts=sess.consecutive_halts,
                 session_id=sess.id,
                 patient_id=sess.patient_id,
                 prescription_id=sess.prescription_id,
@@ -365,7 +373,7 @@ class SessionRunner:
             res = s.execute(
                 update(TherapySession)
                 .where(self._owned(claim), TherapySession.completed_iterations == claim.completed)
-                .values(completed_iterations=claim.completed + 1)
+                .values(completed_iterations=claim.completed + 1, consecutive_halts=0)
             )
             if rowcount(res) != 1:
                 raise _Fenced
@@ -382,6 +390,14 @@ class SessionRunner:
             return bool(
                 s.scalar(select(TherapySession.stop_requested).where(TherapySession.id == claim.session_id))
             )
+
+    def _halted(self, claim: _Claim, halts: int) -> None:
+        """Store the count of safety halts in a row (a halted attempt itself is not stored)."""
+        with self.db.transaction() as s:
+            res = s.execute(update(TherapySession).where(self._owned(claim)).values(consecutive_halts=halts))
+            if rowcount(res) != 1:
+                raise _Fenced
+        claim.consecutive_halts = halts
 
     def _finish(self, claim: _Claim, status: str, run: SessionRunLike, note: str | None = None) -> None:
         from server.trajectories import service as trajectories
