@@ -84,11 +84,25 @@ def _index_ranges(indices: list[int]) -> str:
     return ", ".join(parts)
 
 
-def clamp_warnings(iterations: list[tuple[int, float]]) -> list[dict[str, Any]]:
+#: The shortest hold at the plate's edge, in one iteration, that makes a session warning [s].
+#: 20 ms is 20 control ticks at 1 kHz and two of ``best``'s 100 Hz setpoints: a shorter hold is
+#: the reference grazing the edge for a setpoint or so, a force shortfall over a stretch of the
+#: movement far shorter than a person can feel or respond to (the fastest stretch reflexes of the
+#: arm take 25-50 ms, a voluntary correction over 100 ms; a 4-12 Hz tremor swings the force
+#: every 40-125 ms), so it does not change what the therapist prescribed. Holds from 20 ms on
+#: are warned about; every iteration's ``reference_clamped_s`` keeps the exact time, however short.
+CLAMP_WARNING_MIN_S = 0.020
+
+
+def clamp_warnings(
+    iterations: list[tuple[int, float]], *, min_s: float = CLAMP_WARNING_MIN_S
+) -> list[dict[str, Any]]:
     """The session's warnings from its iterations' ``(index, reference_clamped_s)``: one
     ``reference_clamped`` warning naming every iteration whose reference was held at the plate's
-    edge (the schema is :class:`~server.sessions.schemas.SessionWarning`); [] when none was."""
-    held = [(i, s) for i, s in iterations if s is not None and s > 0.0]
+    edge for at least ``min_s`` [s] (:data:`CLAMP_WARNING_MIN_S`; the schema is
+    :class:`~server.sessions.schemas.SessionWarning`); [] when none was."""
+    # (a tolerance far below one control tick: 20 ticks / 1000 Hz is 20 ms, whatever the rounding)
+    held = [(i, s) for i, s in iterations if s is not None and s > 0.0 and s >= min_s - 1e-9]
     if not held:
         return []
     indices = sorted(i for i, _ in held)

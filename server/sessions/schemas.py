@@ -65,12 +65,14 @@ class SessionWarning(Schema):
 
     warning: Literal["reference_clamped"] = Field(
         description="A machine-readable code. `reference_clamped`: the reference the learner asked for "
-        "left the plate and was held at its edge, so the prescription could not be fully delivered."
+        "left the plate and was held at its edge, so the prescription could not be fully delivered; "
+        "raised for iterations held there for at least 20 ms (a shorter hold is a graze of the edge "
+        "too brief to feel; each iteration's `reference_clamped_s` keeps the exact time)."
     )
     detail: str = Field(description="What happened, for a person.")
     iterations: list[int] = Field(description="The iterations it concerns.")
     longest_s: float = Field(
-        ge=0.0, description="The longest time the reference was held in one iteration [s]."
+        ge=0.0, description="The longest time the reference was held in one of those iterations [s]."
     )
 
 
