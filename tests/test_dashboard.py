@@ -302,11 +302,23 @@ def test_an_upload_that_disagrees_with_the_others_is_flagged(browser: Any, serve
         p.get_by_role("button", name="Upload CSV").click()
         text = page.wait_text("#demo-warning", "Check demonstration-mismatch.csv", "starts 20 mm", "ends 20 mm")
         assert "0.60 times as long" in text, text
-        page.wait_text("#demo-summary", "4 demonstrations")
+        page.wait_text("#demo-summary", "4 demonstrations", "1 to check")
         page.shot("dashboard-04b-demonstration-warning")
-        p.get_by_role("button", name="Remove this demonstration").click()
+        # the flag lasts: away from the tab and back, the list still marks the upload (and only it)
+        p.get_by_role("tab", name="Profile").click()
+        p.get_by_role("tab", name="Demonstrations").click()
+        rows = p.locator("#demo-table tbody tr")
+        page.wait_until(lambda: rows.count() == 4, "the four demonstrations are listed")
+        flagged = p.locator("#demo-table tbody tr.flagged")
+        assert flagged.count() == 1 and flagged.first.get_attribute("data-demonstration") is not None
+        row = flagged.first.inner_text()
+        assert "Check" in row and "starts 20 mm" in row and "0.60 times as long" in row, row
+        assert all("Check" not in rows.nth(i).inner_text() for i in range(3))
+        flagged.first.get_by_role("button", name="Remove demonstration 4").click()
         page.wait_text("#demo-summary", "3 demonstrations")
-        assert page.text("#demo-warning") == ""
+        page.wait_until(lambda: rows.count() == 3, "the odd one is removed from the list")
+        assert p.locator("#demo-table tbody tr.flagged").count() == 0
+        assert "to check" not in page.text("#demo-summary")
         assert page.errors == []
     finally:
         page.close()
@@ -340,6 +352,15 @@ def test_a_prescription_the_plate_cannot_hold_shows_a_notice(browser: Any, serve
             sess = c_api.get(f"/patients/{pid}/sessions").json()["items"][0]
         assert sess["status"] == "completed" and notice == sess["warnings"][0]["detail"]
         page.shot("dashboard-12-plate-edge-notice")
+        # the History table says it too, in the session's row, as text (not only a colour or a hover)
+        p.get_by_role("tab", name="History").click()
+        row = p.locator(f'#hist-table tbody tr[data-session="{sess["id"]}"]')
+        row.wait_for()
+        cell = row.locator("td.warn-cell")
+        assert "Warning" in cell.inner_text() and notice in cell.inner_text()
+        assert cell.get_attribute("title") == notice
+        assert p.locator("#hist-table thead").inner_text().count("Warnings") == 1
+        page.shot("dashboard-12b-history-warning")
         assert page.errors == []
     finally:
         page.close()
@@ -438,6 +459,18 @@ def test_keyboard_only_on_a_tablet(browser: Any, server: ServerProcess) -> None:
         size = p.evaluate("() => parseFloat(getComputedStyle(document.body).fontSize)")
         assert size >= 17
         page.shot("dashboard-11-tablet-session")
+        # the History table, with its Warnings column, does not push the page sideways either
+        p.locator("#tab-history").click()
+        p.wait_for_selector("#panel-history:not([hidden])")
+        p.wait_for_function(
+            "() => document.querySelector('#hist-table tbody').children.length > 0"
+            " || !document.getElementById('hist-empty').hidden"
+        )
+        overflow = p.evaluate(
+            "() => document.documentElement.scrollWidth - document.documentElement.clientWidth"
+        )
+        assert overflow <= 0, "the History table makes the page scroll sideways on a tablet"
+        page.shot("dashboard-11b-tablet-history")
         assert page.errors == []
     finally:
         page.close()

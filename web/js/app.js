@@ -383,12 +383,46 @@ async function savePrescription(ev) {
 // -- demonstrations ----------------------------------------------------------------------------
 async function loadDemonstrations() {
   try {
-    const d = await api(`/patients/${state.patient.id}/preview/demonstrations`);
+    const [d, page] = await Promise.all([
+      api(`/patients/${state.patient.id}/preview/demonstrations`),
+      api(`/patients/${state.patient.id}/demonstrations?samples=false&limit=500`),
+    ]);
+    const flagged = page.items.filter((x) => x.warnings && x.warnings.length).length;
     $("demo-summary").textContent = d.count
-      ? `${d.count} demonstration${d.count > 1 ? "s" : ""}; the dashed line is the DMP that paper-dmp fits to them.`
+      ? `${d.count} demonstration${d.count > 1 ? "s" : ""}; the dashed line is the DMP that paper-dmp fits to them.` +
+        (flagged ? ` ${flagged} to check (see the list below).` : "")
       : "No demonstrations yet. Record free movements of the virtual patient or upload a CSV.";
     demoPlot($("demo-plot"), d, state.patient.dims);
+    renderDemoTable(page.items);
   } catch (e) { showError("demo-error", e); }
+}
+// Each listed demonstration with its current warnings (the server recomputes them on every read,
+// so removing the odd one out clears the flags it caused).
+const SOURCES = { json: "uploaded (JSON)", csv: "uploaded (CSV)", recorded: "recorded" };
+function renderDemoTable(items) {
+  const tbody = $("demo-table").querySelector("tbody");
+  tbody.replaceChildren(...items.map((d, i) => {
+    const n = i + 1;
+    const ws = d.warnings || [];
+    const check = ws.length
+      ? h("div", { class: "flag" }, h("span", { class: "badge check" }, "Check"),
+          h("ul", { class: "flag-list" }, ws.map((w) => h("li", {}, `It ${w.message}.`))))
+      : h("span", { class: "muted" }, "—");
+    const remove = h("button", { type: "button", class: "link", "aria-label": `Remove demonstration ${n}` }, "Remove");
+    remove.addEventListener("click", () => busy(remove, async () => {
+      try {
+        await api(`/patients/${d.patient_id}/demonstrations/${d.id}`, { method: "DELETE" });
+        toast(`Demonstration ${n} removed.`);
+        showDemoWarnings();
+        await loadDemonstrations();
+      } catch (e) { showError("demo-error", e); }
+    }));
+    return h("tr", { "data-demonstration": d.id, class: ws.length ? "flagged" : null },
+      h("td", {}, String(n)), h("td", {}, SOURCES[d.source] || d.source), h("td", {}, `${fmt(d.duration_s, 2)} s`),
+      h("td", {}, when(d.created_at)), h("td", {}, check), h("td", {}, remove));
+  }));
+  $("demo-empty").hidden = items.length > 0;
+  $("demo-table").hidden = items.length === 0;
 }
 // The server marks an upload whose start, goal or duration disagrees markedly with the patient's
 // other demonstrations (a learner built on them averages them): the therapist checks it.
@@ -700,7 +734,17 @@ function historyRow(s) {
     h("td", {}, String(id)), h("td", {}, when(s.started_at || s.created_at)), h("td", {}, s.method),
     h("td", {}, s.pace === "realtime" ? "real time" : "fast"), h("td", {}, h("span", { class: `badge ${s.status}` }, s.status)),
     h("td", {}, `${s.completed_iterations} of ${s.iterations_planned}`), h("td", {}, last ? `${fmt(last.force_error_rms_n, 2)} N` : "—"),
-    h("td", {}, actions));
+    historyWarnings(s), h("td", {}, actions));
+}
+
+// The session's warnings (e.g. the reference held at the plate's edge) as plain text in the row:
+// a marker word and the server's sentence, readable without hovering (the title repeats it).
+function historyWarnings(s) {
+  const ws = s.warnings || [];
+  if (!ws.length) return h("td", {}, h("span", { class: "muted" }, "—"));
+  const text = ws.map((w) => w.detail).join(" ");
+  return h("td", { class: "warn-cell", title: text },
+    h("span", { class: "badge check" }, ws.length > 1 ? `${ws.length} warnings` : "Warning"), " ", text);
 }
 
 async function dl(path, name) {
