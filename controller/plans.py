@@ -89,24 +89,40 @@ def _is_uniform(phase: NDArray[np.float64], h: float) -> bool:
     return bool(recall_by_identity(_UNIFORM_MEMO, (phase,), None, check, 8))
 
 
+def _end_slope(phase: NDArray[np.float64], xs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The samples' slope at their last knot (dims,): the second-order one-sided difference
+    (exact for a quadratic; on any grid)."""
+    h1, h2 = phase[-1] - phase[-2], phase[-2] - phase[-3]
+    d1, d2 = (xs[-1] - xs[-2]) / h1, (xs[-2] - xs[-3]) / h2
+    return d1 + (d1 - d2) * h1 / (h1 + h2)
+
+
 def _clamped_spline(phase: NDArray[np.float64], xs: NDArray[np.float64], at: NDArray[np.float64]):
-    """The clamped cubic spline through ``(phase, xs)`` (zero end slopes) and its first two
-    derivatives at ``at`` (inside ``phase``'s range).
+    """The cubic spline through ``(phase, xs)`` that leaves at rest — zero slope at the first knot
+    (the handle starts at rest) — and ends with the samples' own slope (:func:`_end_slope`: an
+    iteration ends by the clock, and a reference still moving then, a duration guess longer than
+    the iteration, must not be bent flat in its last millisecond: that is hundreds of m/s^2 of
+    feed-forward), with its first two derivatives at ``at`` (inside ``phase``'s range).
 
     On a uniform grid — every plan ``best`` makes — the knot slopes solve the tridiagonal
-    ``m_{i-1} + 4 m_i + m_{i+1} = 3 (y_{i+1} - y_{i-1}) / h`` (``scipy.linalg.solve_banded``) and the
-    pieces are evaluated in Hermite form: the spline ``scipy.interpolate.CubicSpline(...,
-    bc_type="clamped")`` builds (tested against it), without its set-up cost. Any other grid goes
-    to ``CubicSpline`` itself.
+    ``m_{i-1} + 4 m_i + m_{i+1} = 3 (y_{i+1} - y_{i-1}) / h`` (LAPACK ``dgtsv``) and the pieces are
+    evaluated in Hermite form: the spline ``scipy.interpolate.CubicSpline(..., bc_type=((1, 0),
+    (1, end_slope)))`` builds (tested against it), without its set-up cost. Any other grid goes to
+    ``CubicSpline`` itself.
     """
     n = phase.shape[0]
     h = (phase[-1] - phase[0]) / (n - 1)
+    end = _end_slope(phase, xs) if n >= 3 else np.zeros(xs.shape[1])
     if n < 4 or not _is_uniform(phase, h):
-        spline = scipy.interpolate.CubicSpline(phase, xs, axis=0, bc_type="clamped")
+        bc = ((1, np.zeros(xs.shape[1])), (1, end))
+        spline = scipy.interpolate.CubicSpline(phase, xs, axis=0, bc_type=bc)
         return spline(at), spline(at, 1), spline(at, 2)
     slopes = np.zeros_like(xs)
+    slopes[-1] = end
     off = np.ones(n - 3)
-    _, _, _, inner, info = scipy.linalg.lapack.dgtsv(off, np.full(n - 2, 4.0), off, 3.0 * (xs[2:] - xs[:-2]) / h)
+    rhs = 3.0 * (xs[2:] - xs[:-2]) / h
+    rhs[-1] -= end  # the last interior equation's known neighbour
+    _, _, _, inner, info = scipy.linalg.lapack.dgtsv(off, np.full(n - 2, 4.0), off, rhs)
     if info != 0:  # cannot happen: the system is strictly diagonally dominant
         raise NumericalError("plan", f"the spline's tridiagonal solve failed (LAPACK info {info})")
     slopes[1:-1] = inner
@@ -169,7 +185,7 @@ def evaluate(plan: dict[str, Any], t: NDArray[np.float64], *, time_scale: float 
         raw = t / (plan["duration_s"] * time_scale)
         ph = np.clip(raw, phase[0], phase[-1])
         scale = 1.0 / (plan["duration_s"] * time_scale)
-        inside = ((raw > phase[0]) & (raw < phase[-1]))[:, None]
+        inside = ((raw > phase[0]) & (raw <= phase[-1] + 1e-9))[:, None]  # (past the plan's end it holds still)
         x, dx, ddx = _clamped_spline(phase, xs, ph)
         return x, dx * scale * inside, ddx * scale**2 * inside
     raise ValueError(f"unknown plan kind {kind!r}")

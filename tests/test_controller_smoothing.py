@@ -43,11 +43,21 @@ def test_savgol_rejects_an_even_or_too_long_window() -> None:
         savgol(np.zeros((5, 1)), 7, 3)
 
 
-def test_uniform_clamped_spline_equals_scipy_cubic_spline() -> None:
-    """controller.plans' spline of a uniform phase grid against its oracle,
-    ``scipy.interpolate.CubicSpline(bc_type="clamped")``: values and two derivatives, at the knots,
-    between them and at both ends; a non-uniform grid goes to CubicSpline itself."""
+def _oracle_spline(phase: np.ndarray, xs: np.ndarray):
+    """``scipy.interpolate.CubicSpline`` at rest at the start and, at the end, with the slope of the
+    quadratic through the last three samples (Lagrange's derivative at the last knot)."""
     import scipy.interpolate
+
+    p0, p1, p2 = phase[-3], phase[-2], phase[-1]
+    end = (xs[-3] * (p2 - p1) / ((p0 - p1) * (p0 - p2)) + xs[-2] * (p2 - p0) / ((p1 - p0) * (p1 - p2))
+           + xs[-1] * (2 * p2 - p0 - p1) / ((p2 - p0) * (p2 - p1)))
+    return scipy.interpolate.CubicSpline(phase, xs, axis=0, bc_type=((1, np.zeros(xs.shape[1])), (1, end)))
+
+
+def test_uniform_clamped_spline_equals_scipy_cubic_spline() -> None:
+    """controller.plans' spline of a uniform phase grid against its oracle, a ``CubicSpline`` with
+    the same end conditions (:func:`_oracle_spline`): values and two derivatives, at the knots,
+    between them and at both ends; a non-uniform grid goes to CubicSpline itself."""
 
     from controller.plans import _clamped_spline
 
@@ -55,7 +65,7 @@ def test_uniform_clamped_spline_equals_scipy_cubic_spline() -> None:
     for phase in (np.linspace(0.0, 1.0, 1001), np.linspace(0.0, 1.0, 5), np.sort(rng.uniform(0.0, 1.0, 50))):
         xs = rng.normal(size=(phase.shape[0], 2)).cumsum(axis=0) * 1e-3
         at = np.concatenate([phase, rng.uniform(phase[0], phase[-1], 3000), [phase[0], phase[-1]]])
-        oracle = scipy.interpolate.CubicSpline(phase, xs, axis=0, bc_type="clamped")
+        oracle = _oracle_spline(phase, xs)
         for deriv, got in enumerate(_clamped_spline(phase, xs, at)):
             want = oracle(at, deriv)
             np.testing.assert_allclose(got, want, rtol=0, atol=1e-11 * np.abs(want).max())
@@ -64,14 +74,13 @@ def test_uniform_clamped_spline_equals_scipy_cubic_spline() -> None:
 def test_clamped_spline_read_at_its_own_knots_equals_scipy() -> None:
     """An iteration as long as planned samples the plan at its knots (up to the rounding of
     t / T): the shortcut that reads knots, slopes and curvatures off the pieces gives the same."""
-    import scipy.interpolate
 
     from controller.plans import _clamped_spline
 
     phase = np.linspace(0.0, 1.0, 1001)
     xs = np.random.default_rng(4).normal(size=(1001, 2)).cumsum(axis=0) * 1e-3
     at = np.arange(0.0, 1.0 + 0.5e-3, 1e-3) / 1.0  # the control grid of a 1 s iteration
-    oracle = scipy.interpolate.CubicSpline(phase, xs, axis=0, bc_type="clamped")
+    oracle = _oracle_spline(phase, xs)
     for deriv, got in enumerate(_clamped_spline(phase, xs, at)):
         want = oracle(at, deriv)
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-11 * np.abs(want).max())
@@ -88,3 +97,25 @@ def test_a_memo_keeps_its_capacity_and_survives_an_eviction_race() -> None:
     memo.clear()
     remember(memo, "a", 1, 1)  # evicting from an empty memo
     assert memo == {"a": 1}
+
+
+def test_a_plan_still_moving_at_its_end_is_not_bent_flat() -> None:
+    """A reference that is still moving when the iteration ends by the clock (best's
+    identification iteration on ilc §IV: a minimum-jerk prior of 1.5 s over a 1 s iteration) keeps
+    its velocity to the last tick. Bent to zero slope in its last interval, it asked for ~270 m/s^2
+    and the impedance law for ~2 kN in the last millisecond."""
+    from controller.hman import simulate_iteration
+    from controller.reproduce import ilc_scenario
+    from controller.session import SessionRun
+
+    session = SessionRun(ilc_scenario("case2", "best"))
+    prep = session.prepare()
+    assert prep.plan.phase == "identification"
+    inp = prep.inputs
+    x_plan = np.asarray(prep.plan.plan["x"])[:, 0]
+    slope = (3 * x_plan[-1] - 4 * x_plan[-2] + x_plan[-3]) / (2e-3)  # the plan's own end velocity [m/s]
+    assert slope > 0.2  # still moving
+    assert abs(inp.v_r[-1, 0] - slope) < 1e-3 * slope
+    assert float(np.abs(inp.a_r[-20:]).max()) < 10.0
+    res = simulate_iteration(session.scenario.robot, inp, prep.x0)
+    assert float(np.abs(res.command[-20:]).max()) < 100.0
