@@ -547,6 +547,30 @@ def _prior_table(prior_json: str, iteration_s: float):
     return grid, plans.evaluate(json.loads(prior_json), grid * iteration_s)[0]
 
 
+#: how long best's reference takes to reach its initial velocity from rest [s]
+START_RAMP_S = 0.02
+
+
+def _leave_at_rest(phase: NDArray[np.float64], x: NDArray[np.float64], tau: float) -> NDArray[np.float64]:
+    """``x`` (n, dims) on ``phase`` with its initial slope ``s0`` removed at the start and faded back
+    in, ``x - s0 phi exp(-phi / tau)``: the same start and, after a few ``tau``, the same path, but a
+    reference that leaves at rest.
+
+    The handle starts at rest. A target that starts moving (a law that rises from t = 0 asks
+    for it: ``-f_d'(0) / K``) would otherwise be a velocity step, and the tracking-error ILC
+    learns to answer it with a first-millisecond hook in the reference: on ilc §IV case 2 it
+    converged to ~680 m/s^2 and a ~700 N command, to gain a few millinewtons. Reaching the initial
+    velocity over ``tau`` (20 ms) asks for ``~2 s0 / tau`` instead (8 m/s^2 for 8 cm/s) and
+    costs ``~K s0 tau / e`` of force for a few ``tau`` (0.06 N at 100 N/m)."""
+    if x.shape[0] < 3 or tau <= 0:
+        return x
+    h = float(phase[1] - phase[0])
+    s0 = (-3.0 * x[0] + 4.0 * x[1] - x[2]) / (2.0 * h)  # the initial slope [m per unit phase]
+    if not np.any(s0):
+        return x
+    return x - np.multiply.outer(phase * np.exp(-phase / tau), s0)
+
+
 #: the phase grid best plans on (read-only: plans, the tracking-error memory and the tracker share it)
 _PLAN_PHASE = np.linspace(0.0, 1.0, 1001)
 _PLAN_PHASE.flags.writeable = False
@@ -1070,6 +1094,7 @@ class Best:
             # the impedance loop's own repeatable tracking error, learned phase by phase (at a
             # steady tempo only: it was measured at one tempo and would be wrong at another)
             x = x - np.asarray(state["comp"], dtype=float).reshape(n, task.dims)
+        x = _leave_at_rest(phase, x, START_RAMP_S / task.iteration_s)
         plan = {"kind": "samples", "phase": phase, "x": x, "duration_s": task.iteration_s,
                 "tracking": tracking, "x_h": xh, "stiffness": K.tolist(), "prescribed": not ident}
         if held.any():

@@ -357,3 +357,27 @@ def test_best_normal_equations_of_one_row_equal_the_batched_ones() -> None:
         M2, b2 = Best()._normal(task, {"n_basis": nb}, np.concatenate([d, d]), st)
         np.testing.assert_allclose(M1[0], M2[0], rtol=1e-13, atol=1e-13)
         np.testing.assert_allclose(b1[0], b2[0], rtol=1e-13, atol=1e-13)
+
+
+def test_best_leaves_at_rest_when_the_law_rises_from_the_start() -> None:
+    """ilc §IV case 2's resistive sine rises from t = 0, so the target x_h - K^-1 f_d starts moving
+    at ~8 cm/s while the handle rests. best's reference reaches that velocity over ~20 ms
+    (``START_RAMP_S``) rather than as a step: before, its tracking-error ILC converged to a
+    first-millisecond hook of ~680 m/s^2 and a ~700 N command. Bounds: the reference's
+    acceleration and the impedance command stay at what the reach itself needs, every iteration,
+    and the force error stays far inside the target."""
+    from controller.hman import simulate_iteration
+    from controller.reproduce import ilc_scenario
+    from controller.session import SessionRun
+
+    session = SessionRun(ilc_scenario("case2", "best", iterations=12))
+    for _ in range(session.total):
+        prep = session.prepare()
+        res = simulate_iteration(session.scenario.robot, prep.inputs, prep.x0)
+        record = session._complete(prep, res)
+        assert float(np.abs(prep.inputs.a_r).max()) < 15.0
+        assert float(np.abs(res.command).max()) < 100.0
+        if prep.plan.prescribed:
+            assert abs(float(prep.inputs.v_r[1, 0])) < 0.01  # a reference at rest at the start
+            if record["index"] >= 4:
+                assert record["true_force_error_rms_n"] < 0.05
