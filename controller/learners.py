@@ -700,19 +700,26 @@ class Best:
     def _anchored_x(self, task: Task, state, entry: dict[str, Any]) -> NDArray[np.float64]:
         """A stored iteration's binned handle position less its start anchor, (n, dims) [m]: the fit's
         ``x - p`` is then ``x - (p + anchor)`` (an entry saved before anchors has none)."""
-        x = np.asarray(entry["x"], dtype=float)
-        off = self._start_offset(task, state, entry.get("x0"))
-        if off is None:
-            return x
-        return x - np.multiply.outer(_start_taper(np.asarray(entry["phase"], dtype=float), state["n_basis"]), off)
+        ph = entry["phase"]
 
-    @staticmethod
-    def _stacked(state, n_basis: int) -> dict[str, Any]:
+        def compute() -> NDArray[np.float64]:
+            x = np.asarray(entry["x"], dtype=float)
+            off = self._start_offset(task, state, entry.get("x0"))
+            if off is None:
+                return x
+            return x - np.multiply.outer(_start_taper(np.asarray(ph, dtype=float), state["n_basis"]), off)
+
+        # an iteration's bins and start never change once stored: remembered by identity, as its products
+        return recall_by_identity(Best._entry_memo, (ph, state["prior"]), ("anchored", state["n_basis"]), compute, 64,
+                                  keep=isinstance(ph, np.ndarray))
+
+    def _stacked(self, task: Task, state) -> dict[str, Any]:
         """Every stored iteration's bins as one set, with the parts of the normal equations that do
-        not depend on ``eta``: phase (n,), x, f (n, dims), w (n,), the basis B (n, nb), B^T W B,
-        B^T W f (nb, dims) and f^T W f."""
-        data = state["data"]
-        phase, x, f, w = (np.concatenate([np.asarray(it[k], dtype=float) for it in data]) for k in ("phase", "x", "f", "w"))
+        not depend on ``eta``: phase (n,), x (each iteration's handle less its start anchor), f
+        (n, dims), w (n,), the basis B (n, nb), B^T W B, B^T W f (nb, dims) and f^T W f."""
+        data, n_basis = state["data"], state["n_basis"]
+        phase, f, w = (np.concatenate([np.asarray(it[k], dtype=float) for it in data]) for k in ("phase", "f", "w"))
+        x = np.concatenate([self._anchored_x(task, state, it) for it in data])
         if n_basis == 0:  # no basis: only f^T W f
             return {"phase": phase, "x": x, "f": f, "w": w, "WB": np.zeros((phase.shape[0], 0)), "BWB": np.zeros((0, 0)),
                     "BWf": np.zeros((0, f.shape[1])), "fWf": float(np.einsum("i,ij,ij->", w, f, f))}
@@ -939,10 +946,7 @@ class Best:
     def _fit(self, task: Task, state) -> dict[str, Any]:
         state = dict(state)
         # every stored bin at once (the eta search re-reads the prior on all of them)
-        stacked: dict[str, Any] = self._stacked(state, state["n_basis"]) if state["prior"] is None else {}
-        if stacked and any(self._start_offset(task, state, it.get("x0")) is not None for it in state["data"]):
-            # each iteration's rows relative to its own start anchor
-            stacked["x"] = np.concatenate([self._anchored_x(task, state, it) for it in state["data"]])
+        stacked: dict[str, Any] = self._stacked(task, state) if state["prior"] is None else {}
         tried: dict[float, tuple[float, NDArray[np.float64], NDArray[np.float64]]] = {}
 
         def evaluate(etas: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -974,11 +978,10 @@ class Best:
                 m = eta
                 for _ in range(4):
                     grid = np.array([m - h, m, m + h])
-                    c = evaluate(grid)
-                    curv = c[2] - 2 * c[1] + c[0]
-                    if not curv > 0:
+                    v = self._vertex(grid, evaluate(grid))
+                    if v is None:
                         break
-                    step = h * (c[0] - c[2]) / (2 * curv)
+                    step = v - m
                     if abs(step) <= 2 * h:
                         if abs(step) >= 1e-5:
                             evaluate(np.array([m + step]))
@@ -1052,7 +1055,7 @@ class Best:
         xh = self.intended(task, state, phase)
         ident = self._identifying(state)
         K = np.asarray(state["K"]) if state["K"] is not None else np.eye(task.dims) * state["K0"]
-        Kinv = np.array([[1.0 / float(K[0, 0])]]) if task.dims == 1 else np.linalg.inv(K)
+        Kinv = np.linalg.inv(K)
         x = xh.copy()
         if ident:
             # a small known perturbation the phase basis cannot express, so that iteration 1 alone

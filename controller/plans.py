@@ -29,7 +29,7 @@ from controller.memo import array_key, recall, recall_by_identity
 from controller.minjerk import minimum_jerk_derivatives
 from controller.smoothing import savgol
 
-__all__ = ["evaluate", "samples_plan", "plan_key"]
+__all__ = ["evaluate", "samples_plan", "plan_key", "is_uniform"]
 
 
 def _derivatives(t: NDArray[np.float64], x: NDArray[np.float64]):
@@ -78,15 +78,19 @@ def samples_plan(phase: NDArray[np.float64], x: NDArray[np.float64], duration_s:
 _UNIFORM_MEMO: dict[tuple, Any] = {}
 
 
-def _is_uniform(phase: NDArray[np.float64], h: float) -> bool:
-    """Equally spaced to 1e-9 of the spacing; remembered for a read-only grid (a plan's phase
-    grid is one shared constant)."""
+def is_uniform(grid: NDArray[np.float64]) -> bool:
+    """At least two points, equally spaced (to 1e-9 of the spacing); remembered for a read-only
+    grid (the phase grid ``best`` plans on is one shared constant)."""
     def check() -> bool:
-        return float(np.max(np.abs(np.diff(phase) - h))) <= 1e-9 * abs(h)
+        n = grid.shape[0]
+        if n < 2:
+            return False
+        h = (float(grid[-1]) - float(grid[0])) / (n - 1)
+        return float(np.max(np.abs(np.diff(grid) - h))) <= 1e-9 * abs(h)
 
-    if phase.flags.writeable:
+    if grid.flags.writeable:
         return check()
-    return bool(recall_by_identity(_UNIFORM_MEMO, (phase,), None, check, 8))
+    return bool(recall_by_identity(_UNIFORM_MEMO, (grid,), None, check, 8))
 
 
 def _end_slope(phase: NDArray[np.float64], xs: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -113,7 +117,7 @@ def _clamped_spline(phase: NDArray[np.float64], xs: NDArray[np.float64], at: NDA
     n = phase.shape[0]
     h = (phase[-1] - phase[0]) / (n - 1)
     end = _end_slope(phase, xs) if n >= 3 else np.zeros(xs.shape[1])
-    if n < 4 or not _is_uniform(phase, h):
+    if n < 4 or not is_uniform(phase):
         bc = ((1, np.zeros(xs.shape[1])), (1, end))
         spline = scipy.interpolate.CubicSpline(phase, xs, axis=0, bc_type=bc)
         return spline(at), spline(at, 1), spline(at, 2)

@@ -152,13 +152,12 @@ class SessionRun:
                 x_r, v_r, a_r, f_d, held = self._plan_memo[1]  # an unchanged plan on the same grid
             else:
                 x_r, v_r, a_r = plans.evaluate(plan.plan, t, desired_force=desired)
-                x_r, v_r, a_r, held = _clamped(x_r, v_r, a_r)
-                held = _either(held, _held_by_plan(plan.plan, np.clip(t / float(plan.plan.get("duration_s", 1.0)), 0.0, 1.0)))
+                phase_of_tick = np.clip(t / float(plan.plan.get("duration_s", 1.0)), 0.0, 1.0)
+                x_r, v_r, a_r, held = _clamped(x_r, v_r, a_r, plan.plan, phase_of_tick)
                 f_d = task.desired_force(t, x_r, v_r, plan.prescribed)
                 self._plan_memo = (key, (x_r, v_r, a_r, f_d, held))
         if plan.plan.get("tracking"):
-            x_r, v_r, a_r, held = _clamped(x_r, v_r, a_r)
-            held = _either(held, _held_by_plan(plan.plan, phi_ticks))
+            x_r, v_r, a_r, held = _clamped(x_r, v_r, a_r, plan.plan, phi_ticks)
             f_d = _f  # the tracker's f_d: the law is read on the nominal path, not on the (clamped) reference
         inputs = IterationInputs(t, x_r, v_r, a_r, f_d, real.x_h, real.f_tremor, real.noise, sc.patient.stiffness)
         return PreparedIteration(index, plan, inputs, real.x_h[0].copy(), r, held)
@@ -209,7 +208,7 @@ class SessionRun:
             "phase": prep.plan.phase,
             "duration_s": float(res.time[-1] - res.time[0]),
             # int ||weight f_e|| dt (performance_index), from the squared norms already at hand
-            "performance_index": abs(weight) * _trapezoid(np.sqrt(e2), res.time),
+            "performance_index": float(np.trapezoid(abs(weight) * np.sqrt(e2), res.time)),
             "force_error_rms_n": float(np.sqrt(e2.mean())),
             "true_force_error_rms_n": float(np.sqrt(e2_true.mean())),
             "parameters": _jsonable(prep.plan.parameters),
@@ -292,50 +291,37 @@ class SessionRun:
         }
 
 
-def _trapezoid(y: np.ndarray, t: np.ndarray) -> float:
-    """``np.trapezoid(y, t)`` for a 1-D ``y``, in three operations."""
-    return 0.5 * float(np.dot(np.diff(t), y[1:] + y[:-1]))
-
-
 def _clamped(
-    x_r: np.ndarray, v_r: np.ndarray, a_r: np.ndarray
+    x_r: np.ndarray, v_r: np.ndarray, a_r: np.ndarray, plan: dict[str, Any], phase_of_tick: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """The reference clipped to the plate; a clamped sample holds still.
 
     Parameters
     ----------
     x_r, v_r, a_r : ndarray, shape (n_steps, n_dims) [m, m/s, m/s^2]
+    plan : the learner's plan; its optional ``held`` (a mask on its ``phase`` grid) says where the
+        learner itself held its target on the plate (``best`` keeps its target on the plate rather
+        than leave the clipping to the session)
+    phase_of_tick : (n_steps,) each tick's phase in the plan
 
     Returns
     -------
     x_r, v_r, a_r : the clipped reference (the inputs themselves when nothing was clipped)
-    moved : ndarray of bool, shape (n_steps,) — the samples held at the edge; None when none was
+    held : ndarray of bool, shape (n_steps,) — the ticks held at the edge, here or by the learner;
+        None when none was
     """
+    held = None
+    if plan.get("held") is not None:
+        mask = np.interp(phase_of_tick, np.asarray(plan["phase"], dtype=float), np.asarray(plan["held"], dtype=float))
+        held = mask > 0.5 if np.any(mask > 0.5) else None
     clamped = clamp_to_workspace(x_r)
     if np.array_equal(clamped, x_r):
-        return x_r, v_r, a_r, None
+        return x_r, v_r, a_r, held
     moved = np.any(clamped != x_r, axis=1)
     v_r, a_r = v_r.copy(), a_r.copy()
     v_r[moved] = 0.0
     a_r[moved] = 0.0
-    return clamped, v_r, a_r, moved
-
-
-def _held_by_plan(plan: dict[str, Any], phase_of_tick: np.ndarray) -> np.ndarray | None:
-    """The ticks whose phase falls where the learner itself held its target on the plate (a
-    plan's optional ``held``, a mask on its phase grid: ``best`` keeps its target on the plate
-    rather than leave the clipping to the session), or None."""
-    held = plan.get("held")
-    if held is None:
-        return None
-    mask = np.interp(phase_of_tick, np.asarray(plan["phase"], dtype=float), np.asarray(held, dtype=float)) > 0.5
-    return mask if mask.any() else None
-
-
-def _either(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
-    if a is None or b is None:
-        return b if a is None else a
-    return a | b
+    return clamped, v_r, a_r, moved if held is None else moved | held
 
 
 def _nominal_path(sc: Scenario) -> dict[str, np.ndarray]:

@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 
 from controller.hman import RobotParams, _closed_loop
 from controller.lti import discretize, propagate
+from controller.plans import is_uniform
 
 __all__ = ["TrackingConfig", "tracked_reference"]
 
@@ -54,7 +55,7 @@ def _lerp_table(grid: NDArray[np.float64], table: NDArray[np.float64]):
     the grid), every column at once — by index arithmetic on a uniform grid, else ``np.interp``."""
     n_p = grid.shape[0]
     h = (grid[-1] - grid[0]) / (n_p - 1)
-    if _uniform(grid):
+    if is_uniform(grid):
         g0, last, inv_h = float(grid[0]), n_p - 2, 1.0 / h
         lower, step = table[:-1], table[1:] - table[:-1]
 
@@ -312,38 +313,19 @@ def tracked_reference(
 def _row_reader(grid: NDArray[np.float64], table: NDArray[np.float64]):
     """``read(ph) -> list``: the rows of ``table`` interpolated linearly at one phase (clipped to
     the grid), as floats — by index arithmetic on a uniform grid, else ``np.interp``."""
-    if _uniform(grid):
+    if is_uniform(grid):
         g0, last = float(grid[0]), grid.shape[0] - 2
         inv_h = (grid.shape[0] - 1) / (float(grid[-1]) - g0)
         k = table.shape[1]
-        if table.shape[0] * k <= 100_000:  # a table as one flat list of floats (a very large one row by row)
-            flat = table.ravel().tolist()
-
-            def read_small(ph: float) -> list:
-                pos = (ph - g0) * inv_h
-                i = min(max(int(pos), 0), last)
-                w = min(max(pos - i, 0.0), 1.0)
-                a = i * k
-                return [flat[a + j] + w * (flat[a + k + j] - flat[a + j]) for j in range(k)]
-
-            return read_small
+        flat = table.ravel().tolist()  # one list of floats (floats, unlike rows, are no garbage-collector work)
 
         def read(ph: float) -> list:
             pos = (ph - g0) * inv_h
             i = min(max(int(pos), 0), last)
             w = min(max(pos - i, 0.0), 1.0)
-            lower, upper = table[i : i + 2].tolist()
-            return [lower[j] + w * (upper[j] - lower[j]) for j in range(k)]
+            a = i * k
+            return [flat[a + j] + w * (flat[a + k + j] - flat[a + j]) for j in range(k)]
 
         return read
     lookup = _lerp_table(grid, table)
     return lambda ph: lookup(np.array([ph]))[0].tolist()
-
-
-def _uniform(grid: NDArray[np.float64]) -> bool:
-    """At least two points, equally spaced (to 1e-9 of the spacing)."""
-    n = grid.shape[0]
-    if n < 2:
-        return False
-    h = (float(grid[-1]) - float(grid[0])) / (n - 1)
-    return float(np.max(np.abs(np.diff(grid) - h))) <= 1e-9 * abs(h)
