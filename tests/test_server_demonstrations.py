@@ -29,12 +29,17 @@ def _csv(t: np.ndarray, x: np.ndarray) -> str:
     return "t,x\n" + "".join(f"{a:.3f},{b:.5f}\n" for a, b in zip(t, x, strict=True))
 
 
-def test_an_upload_that_disagrees_with_the_others_is_stored_with_warnings(api) -> None:
-    c = api.client
+def _reaching_patient(api) -> tuple[dict[str, str], dict, str]:
+    """A therapist's headers, a 1-D patient reaching 0 -> 0.3 m in 2 s, and its demonstrations' URL."""
     _, h = api.therapist()
     motion = {"kind": "minimum_jerk", "start_m": [0.0], "goal_m": [0.3], "duration_s": 2.0}
     p = api.patient(h, virtual_patient={"stiffness_n_per_m": 100.0, "sensor_noise_n": 0.5, "motion": motion})
-    url = f"/api/v1/patients/{p['id']}/demonstrations"
+    return h, p, f"/api/v1/patients/{p['id']}/demonstrations"
+
+
+def test_an_upload_that_disagrees_with_the_others_is_stored_with_warnings(api) -> None:
+    c = api.client
+    h, p, url = _reaching_patient(api)
 
     # without other demonstrations the patient's profile is the reference
     r = c.post(url, content=_csv(*_reach(0.02, 0.28, 1.2)), headers={**h, "Content-Type": "text/csv"})
@@ -71,10 +76,7 @@ def test_warnings_last_on_reads_and_follow_deletions(api) -> None:
     from controller.validation import demonstration_consistency
 
     c = api.client
-    _, h = api.therapist()
-    motion = {"kind": "minimum_jerk", "start_m": [0.0], "goal_m": [0.3], "duration_s": 2.0}
-    p = api.patient(h, virtual_patient={"stiffness_n_per_m": 100.0, "sensor_noise_n": 0.5, "motion": motion})
-    url = f"/api/v1/patients/{p['id']}/demonstrations"
+    h, p, url = _reaching_patient(api)
     recorded = api.record(h, p["id"], count=3, seed=5)
     assert [d["warnings"] for d in recorded] == [
         [],
