@@ -406,17 +406,10 @@ function renderDemoTable(items) {
     const ws = d.warnings || [];
     const check = ws.length
       ? h("div", { class: "flag" }, h("span", { class: "badge check" }, "Check"),
-          h("ul", { class: "flag-list" }, ws.map((w) => h("li", {}, `It ${w.message}.`))))
+          h("ul", { class: "flag-list" }, warningItems(ws)))
       : h("span", { class: "muted" }, "—");
     const remove = h("button", { type: "button", class: "link", "aria-label": `Remove demonstration ${n}` }, "Remove");
-    remove.addEventListener("click", () => busy(remove, async () => {
-      try {
-        await api(`/patients/${d.patient_id}/demonstrations/${d.id}`, { method: "DELETE" });
-        toast(`Demonstration ${n} removed.`);
-        showDemoWarnings();
-        await loadDemonstrations();
-      } catch (e) { showError("demo-error", e); }
-    }));
+    remove.addEventListener("click", () => busy(remove, () => removeDemonstration(d, `Demonstration ${n}`)));
     return h("tr", { "data-demonstration": d.id, class: ws.length ? "flagged" : null },
       h("td", {}, String(n)), h("td", {}, SOURCES[d.source] || d.source), h("td", {}, `${fmt(d.duration_s, 2)} s`),
       h("td", {}, when(d.created_at)), h("td", {}, check), h("td", {}, remove));
@@ -431,19 +424,22 @@ function showDemoWarnings(name, made) {
   el.replaceChildren();
   if (!made || !made.warnings || !made.warnings.length) return;
   el.append(h("p", {}, `Check ${name}: it may not be this patient's movement (it was stored).`));
-  const list = h("ul", {});
-  for (const w of made.warnings) list.append(h("li", {}, `It ${w.message}.`));
-  el.append(list);
+  el.append(h("ul", {}, warningItems(made.warnings)));
   const remove = h("button", { type: "button", class: "secondary", id: "demo-remove" }, "Remove this demonstration");
-  remove.addEventListener("click", () => busy(remove, async () => {
-    try {
-      await api(`/patients/${made.patient_id}/demonstrations/${made.id}`, { method: "DELETE" });
-      toast(`${name} removed.`);
-      showDemoWarnings();
-      await loadDemonstrations();
-    } catch (e) { showError("demo-error", e); }
-  }));
+  remove.addEventListener("click", () => busy(remove, () => removeDemonstration(made, name)));
   el.append(remove);
+}
+function warningItems(warnings) {
+  return warnings.map((w) => h("li", {}, `It ${w.message}.`));
+}
+// Delete one demonstration, then redraw the tab (the others' flags follow: they are recomputed).
+async function removeDemonstration(d, label) {
+  try {
+    await api(`/patients/${d.patient_id}/demonstrations/${d.id}`, { method: "DELETE" });
+    toast(`${label} removed.`);
+    showDemoWarnings();
+    await loadDemonstrations();
+  } catch (e) { showError("demo-error", e); }
 }
 async function recordDemos(ev) {
   ev.preventDefault();
