@@ -136,11 +136,10 @@ class SessionRun:
             table = None
             if task.nominal_position is not None:
                 # read on the nominal path, the law is a function of the movement's time alone:
-                # tabulated at four phases per control tick, the tracker interpolates it
-                T = float(plan.plan["duration_s"])
-                ph_tab = np.linspace(0.0, 1.0, 4 * int(round(T * sc.robot.control_hz)) + 1)
+                # tabulated on the plan's phases, the tracker interpolates it
+                ph_tab = np.asarray(plan.plan["phase"], dtype=float)
                 zeros = np.zeros((ph_tab.shape[0], task.dims))
-                table = (ph_tab, np.asarray(desired_on(ph_tab * T, zeros, zeros)))
+                table = np.asarray(desired_on(ph_tab * float(plan.plan["duration_s"]), zeros, zeros))
             x_r, v_r, a_r, _f, phi_ticks = tracked_reference(
                 sc.robot, np.asarray(plan.plan["phase"]), np.asarray(plan.plan["x"]), np.asarray(plan.plan["x_h"]),
                 np.asarray(plan.plan["stiffness"]), plan.plan["duration_s"], desired_on, t, real.x_h,

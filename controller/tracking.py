@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 
 from controller.hman import RobotParams, _closed_loop
 from controller.lti import discretize, propagate
+from controller.memo import recall
 from controller.plans import is_uniform
 
 __all__ = ["TrackingConfig", "tracked_reference"]
@@ -120,9 +121,9 @@ def tracked_reference(
         duration_s : the nominal movement time T [s]; desired_force(t_mov, x_r, v_r) -> (n, d) [N].
     t, x_h, f_tremor, noise : the patient's movement on the control grid (hidden from the tracker
         except through the simulated sensor); stiffness_true : the simulated arm; x0 : (d,) [m].
-    force_of_phase : optional ``(phases, f_d)`` — when the law depends on the movement's time
-        alone (read on the task's nominal path), f_d tabulated finely on phases, interpolated
-        instead of calling ``desired_force`` every block.
+    force_of_phase : optional (n_p, d) [N] — when the law depends on the movement's time alone
+        (read on the task's nominal path), f_d on ``phase_grid`` (at the movement's times
+        ``phase_grid * duration_s``), interpolated instead of calling ``desired_force`` every block.
 
     Returns
     -------
@@ -136,9 +137,11 @@ def tracked_reference(
     """
     n, d = x_h.shape
     dt = robot.dt
-    dxr = np.gradient(x_ref, phase_grid, axis=0)
-    ddxr = np.gradient(dxr, phase_grid, axis=0)
-    dxh = np.gradient(x_int, phase_grid, axis=0)
+    # the tables' phase derivatives (on a uniform grid by its spacing: the same numbers, faster)
+    spacing = (phase_grid[-1] - phase_grid[0]) / (phase_grid.shape[0] - 1) if is_uniform(phase_grid) else phase_grid
+    dxr = np.gradient(x_ref, spacing, axis=0)
+    ddxr = np.gradient(dxr, spacing, axis=0)
+    dxh = np.gradient(x_int, spacing, axis=0)
     eps = (cfg.eps_frac * float(np.max(np.linalg.norm(dxh, axis=1)))) ** 2 + 1e-12
     kinv = np.linalg.inv(stiffness_est)
     w_n = cfg.omega_n_rad_s if cfg.omega_n_rad_s is not None else 20.0 * duration_s**-0.8
@@ -151,19 +154,18 @@ def tracked_reference(
     eye = np.eye(d)
 
     # Tables over phase: the reference with its two phase derivatives, and the law when tabulated
-    ref = np.concatenate([x_ref, dxr, ddxr], axis=1)
+    tabulated = force_of_phase is not None
+    ref = np.concatenate([x_ref, dxr, ddxr] + ([np.asarray(force_of_phase, dtype=float)] if tabulated else []), axis=1)
     ref_at = _lerp_table(phase_grid, ref)
     read_ref = _row_reader(phase_grid, ref)
-    if force_of_phase is not None:
-        law_grid, law_table = (np.asarray(a, dtype=float) for a in force_of_phase)
-        law_at = _lerp_table(law_grid, law_table)
-        read_law = _row_reader(law_grid, law_table)
+    if tabulated:
+        read_law = _row_reader(phase_grid, ref[:, 3 * d :])
 
     def law(ph: NDArray[np.float64], omega: float) -> NDArray[np.float64]:
         """f_d (k, d) at phases ``ph`` (inside the grid) with the rate ``omega``."""
-        if force_of_phase is not None:
-            return law_at(ph)
         rows = ref_at(ph)
+        if tabulated:
+            return rows[:, 3 * d :]
         moving = (ph < ph_hi)[:, None]
         return np.asarray(desired_force(ph * duration_s, rows[:, :d], rows[:, d : 2 * d] * (omega * moving)), dtype=float)
 
@@ -184,50 +186,41 @@ def tracked_reference(
         bounds = [0, 0]
     n_blocks = len(bounds) - 1
     k0s, k1s = np.array(bounds[:-1]), np.array(bounds[1:])
-    pat_mean = ((csum[k1s + 1] - csum[k0s]) / (k1s - k0s + 1)[:, None]).tolist()
+    pat_mean = ((csum[k1s + 1] - csum[k0s]) / (k1s - k0s + 1)[:, None]).ravel().tolist()  # block b at b d
     read_int = _row_reader(phase_grid, np.concatenate([dxh, x_int], axis=1))
     steps = np.arange(cfg.block + 1) * dt
+    maps_key = (kd, cd, m, dt, d, stiffness_true.tobytes())
     maps: dict[tuple[int, bool], tuple] = {}
 
     def block_maps(length: int, first: bool):
-        """(Z, G, T): [through mean x; end state] of the reference's share is ``Z z + G u_new``,
-        with z = [state; the input at the block's first tick] (a later block) or the state (the
-        first block, whose first input is new); for an input ``c0 + c1 tau + c2 tau^2`` it is
-        ``T [z; c0; c1; c2]``."""
-        if (length, first) not in maps:
-            A, G, Ms, Mu = _block_maps(sys.phi, sys.g1, sys.g2, length, d)
-            s_map, u_map = np.concatenate([through @ Ms, A]), np.concatenate([through @ Mu, G])
-            if first:
-                Z, Gn = s_map, u_map
-            else:
-                Z, Gn = np.concatenate([s_map, u_map[:, :d]], axis=1), u_map[:, d:]
-            tau = steps[: length + 1] if first else steps[1 : length + 1]
-            Gt = Gn.reshape(Gn.shape[0], tau.shape[0], d)
-            T = np.concatenate([Z, *(np.einsum("rtd,t->rd", Gt, tau**p) for p in range(3))], axis=1)
-            maps[(length, first)] = (Z, Gn, T)
-        return maps[(length, first)]
-
-    def pll(ph_mid: float, xh_meas: list, phi: float, omega: float, tb: float) -> tuple[float, float]:
-        """One update of the type-2 PLL from a block's detector reading at its mean phase."""
-        at = read_int(ph_mid)
-        num = den = 0.0
-        for j in range(d):
-            slope = at[j]
-            num += slope * (xh_meas[j] - at[d + j])
-            den += slope * slope
-        delta = num / (den + eps)
-        # the phase never runs backwards, nor faster than 2.5x the plan: a patient's tempo within a
-        # movement is bounded, and a bad force reading (a wrong stiffness, a push) cannot send
-        # the reference back to the start
-        rate = min(max(omega + kp * delta, w_lo), w_hi)
-        return min(max(phi + rate * tb, ph_lo), ph_hi), min(max(omega + ki * delta * tb, w_lo), w_hi)
+        """``(Z, Gn, S)`` for a block of ``length`` ticks. ``[through mean x; end state]`` of the
+        reference's share is ``Z z + Gn u_new``, with z = [state; the input at the block's first
+        tick] (a later block) or the state (the first block, whose first input is new). ``S`` is
+        the setpoint block's map: ``[through mean x; end state; end input] = S [z; x; x' omega;
+        x'' omega^2; f0; f1]`` for the setpoint ``(x, x', x'')`` at the block's start phase and
+        the law ``f0``, ``f1`` at its two ends (the input ``c0 + c1 tau + c2 tau^2`` of the
+        module's docstring, folded into the map). The maps of the mean position are remembered
+        across calls (every iteration of a session has the same loop); the detector's
+        ``through`` (the learner's stiffness) is applied here."""
+        hit = maps.get((length, first))
+        if hit is None:
+            Z, Gn, S = recall(_MAPS, (maps_key, length, first),
+                              lambda: _setpoint_maps(sys, kd, cd, m, d, length, first, steps), 16)
+            hit = maps[(length, first)] = tuple(np.concatenate([through @ M[:d], M[d:]]) for M in (Z, Gn, S))
+        return hit
 
     x_r, v_r, a_r, f_d = (np.empty((n, d)) for _ in range(4))
     phi_all = np.empty(n)
-    setpoints: list[tuple] = []  # (lo, k1, k0, phi, omega, tau_l, row, f at the end) per setpoint block
+    sp_b: list[int] = []  # the setpoint blocks, their start phase and rate, and what they sent
+    sp_phi: list[float] = []
+    sp_omega: list[float] = []
+    sp_sent: list[float] = []  # 5 d floats per block
     phi, omega = 0.0, 1.0 / duration_s
     z = [0.0] * (2 * d)  # the reference's share of the state (and, after the first block, its last input)
     prev_end = 0.0  # the phase of the last block's last tick
+    # the rate's powers on what a setpoint block sends, [z; x; x'; x''; f0; f1] (z of a later block)
+    scale = np.ones(8 * d)
+    v_at, a_at = slice(4 * d, 5 * d), slice(5 * d, 6 * d)  # (a first block's map takes the last 7 d)
     for b in range(n_blocks):
         k0, k1 = bounds[b], bounds[b + 1]
         first = b == 0
@@ -242,31 +235,27 @@ def tracked_reference(
             f_d[lo:], phi_all[lo:] = law(ph_rest, omega), ph_hi
             break
         ph_end = phi + omega * tau_l
-        if ph_end < ph_hi:
+        if ph_end < ph_hi and length:
             # A setpoint block. At each update the high-level loop sends the low-level one the
             # reference at the block's start phase with its velocity and acceleration (x, x' omega,
             # x'' omega^2) and the law at the block's start and (predicted) end; the 1 kHz loop runs
             # x_r(tau) = x + v tau + a tau^2 / 2 and the law linearly between the two, tau from the
-            # block's start. The input is then a quadratic in tau, c0 + c1 tau + c2 tau^2, and the
-            # block's response is three precomputed columns.
+            # block's start: one precomputed map of what was sent.
             row = read_ref(phi)
-            if force_of_phase is not None:
-                f0, f1 = read_law(phi), read_law(ph_end)
+            if tabulated:
+                f01 = row[3 * d :] + read_law(ph_end)
             else:
-                f_ends = law(np.array([phi, ph_end]), omega).tolist()
-                f0, f1 = f_ends[0], f_ends[1]
-            om2 = omega * omega
-            c0, c1, c2 = [], [], []
-            for j in range(d):
-                xj, vj, aj = row[j], row[d + j] * omega, row[2 * d + j] * om2
-                c0.append(aj + cd * vj + kd * xj - f0[j] / m)
-                c1.append(cd * aj + kd * vj - ((f1[j] - f0[j]) / (m * tau_l) if length else 0.0))
-                c2.append(0.5 * kd * aj)
-            setpoints.append((lo, k1, k0, phi, omega, tau_l, row[: 3 * d] + f0, f1))
-            if length == 0:
-                break
-            both = (block_maps(length, first)[2] @ np.array(z + c0 + c1 + c2)).tolist()
-            z = both[d:] + [c0[j] + tau_l * (c1[j] + tau_l * c2[j]) for j in range(d)]
+                f01 = law(np.array([phi, ph_end]), omega).ravel().tolist()
+            sent = row[: 3 * d] + f01  # x, x', x'' (to be scaled by the rate), f0, f1
+            sp_b.append(b)
+            sp_phi.append(phi)
+            sp_omega.append(omega)
+            sp_sent.extend(sent)
+            scale[v_at] = omega
+            scale[a_at] = omega * omega
+            S = block_maps(length, first)[2]
+            out = (S @ (np.array(z + sent) * scale[-S.shape[1] :])).tolist()
+            z = out[d:]
             if first:  # the mean phase of ticks k0..k1
                 ph_mid = phi + 0.5 * omega * tau_l
             else:
@@ -277,54 +266,105 @@ def tracked_reference(
             ph = np.minimum(phi + omega * steps[lo - k0 : length + 1], ph_hi)
             rows = ref_at(ph)
             moving = (ph < ph_hi)[:, None]
-            xr, vr, ar = rows[:, :d], rows[:, d : 2 * d] * (omega * moving), rows[:, 2 * d :] * (omega * omega * moving)
+            xr, vr, ar = rows[:, :d], rows[:, d : 2 * d] * (omega * moving), rows[:, 2 * d : 3 * d] * (omega * omega * moving)
             fd = law(ph, omega)
             x_r[lo : k1 + 1], v_r[lo : k1 + 1], a_r[lo : k1 + 1], f_d[lo : k1 + 1] = xr, vr, ar, fd
             phi_all[lo : k1 + 1] = ph
-            uref = ar + cd * vr + kd * xr - fd / m
             if length == 0:
                 break
+            uref = ar + cd * vr + kd * xr - fd / m
             Z, Gn, _ = block_maps(length, first)
-            both = (Z @ np.array(z) + Gn @ uref.ravel()).tolist()
-            z = both[d:] + uref[-1].tolist()
+            out = (Z @ np.array(z) + Gn @ uref.ravel()).tolist() + uref[-1].tolist()
+            z = out[d:]
             ph_mid = (float(ph.sum()) + (0.0 if first else prev_end)) / (length + 1)
             prev_end = float(ph[-1])
-        # the PLL: the detector's reading against the intended path at the block's mean phase
-        xh_meas = [both[j] + pat_mean[b][j] for j in range(d)]
-        phi, omega = pll(ph_mid, xh_meas, phi, omega, tau_l)
+        # The PLL (a type-2 loop) on the detector's reading against the intended path at the
+        # block's mean phase. The phase never runs backwards, nor faster than 2.5x the plan: a
+        # patient's tempo within a movement is bounded, and a bad force reading (a wrong
+        # stiffness, a push) cannot send the reference back to the start.
+        at = read_int(ph_mid)
+        bd = b * d
+        num = den = 0.0
+        for j in range(d):
+            slope = at[j]
+            num += slope * (out[j] + pat_mean[bd + j] - at[d + j])
+            den += slope * slope
+        delta = num / (den + eps)
+        rate = min(max(omega + kp * delta, w_lo), w_hi)
+        phi = min(max(phi + rate * tau_l, ph_lo), ph_hi)
+        omega = min(max(omega + ki * delta * tau_l, w_lo), w_hi)
 
-    if setpoints:  # the setpoint blocks' ticks, all at once
-        lo_, k1_, k0_, ph0, om, tl, rows_b, f_end = (np.array(c) for c in zip(*setpoints, strict=True))
+    if sp_b:  # the setpoint blocks' ticks, all at once
+        blocks = np.array(sp_b)
+        k0_, k1_ = k0s[blocks], k1s[blocks]
+        lo_ = np.where(blocks == 0, k0_, k0_ + 1)
         counts = k1_ - lo_ + 1
         ticks = np.arange(int(counts.sum())) + np.repeat(lo_ - (np.cumsum(counts) - counts), counts)
-        tau = (ticks - np.repeat(k0_, counts)) * dt
-        om_t, tl_t = np.repeat(om, counts)[:, None], np.repeat(np.where(tl > 0, tl, 1.0), counts)[:, None]
-        rows_t, f_end_t = np.repeat(rows_b, counts, axis=0), np.repeat(f_end, counts, axis=0)
-        x, v, a, f0 = rows_t[:, :d], rows_t[:, d : 2 * d] * om_t, rows_t[:, 2 * d : 3 * d] * om_t**2, rows_t[:, 3 * d :]
-        tc = tau[:, None]
-        x_r[ticks] = x + tc * (v + 0.5 * tc * a)
-        v_r[ticks] = v + tc * a
+        tau = ((ticks - np.repeat(k0_, counts)) * dt)[:, None]
+        om_t = np.repeat(np.array(sp_omega), counts)[:, None]
+        sent_t = np.repeat(np.array(sp_sent).reshape(-1, 5 * d), counts, axis=0)
+        x, v, a, f0, f1 = (sent_t[:, i * d : (i + 1) * d] for i in range(5))
+        v, a = v * om_t, a * om_t**2
+        x_r[ticks] = x + tau * (v + 0.5 * tau * a)
+        v_r[ticks] = v + tau * a
         a_r[ticks] = a
-        f_d[ticks] = f0 + (f_end_t - f0) * (tc / tl_t)
-        phi_all[ticks] = np.repeat(ph0, counts) + om_t[:, 0] * tau
+        f_d[ticks] = f0 + (f1 - f0) * (tau / np.repeat((k1_ - k0_) * dt, counts)[:, None])
+        phi_all[ticks] = np.repeat(np.array(sp_phi), counts) + om_t[:, 0] * tau[:, 0]
     return x_r, v_r, a_r, f_d, phi_all
 
 
+_MAPS: dict = {}
+
+
+def _setpoint_maps(sys, kd: float, cd: float, m: float, d: int, length: int, first: bool, steps):
+    """``(Z, Gn, S)`` of :func:`tracked_reference`'s ``block_maps``, with the mean handle
+    position's rows not yet multiplied by the detector's ``through``."""
+    A, G, Ms, Mu = _block_maps(sys.phi, sys.g1, sys.g2, length, d)
+    s_map, u_map = np.concatenate([Ms, A]), np.concatenate([Mu, G])
+    if first:
+        Z, Gn = s_map, u_map
+    else:
+        Z, Gn = np.concatenate([s_map, u_map[:, :d]], axis=1), u_map[:, d:]
+    tau = steps[: length + 1] if first else steps[1 : length + 1]
+    Gt = Gn.reshape(Gn.shape[0], tau.shape[0], d)
+    T0, T1, T2 = (np.einsum("rtd,t->rd", Gt, tau**p) for p in range(3))
+    tl = tau[-1]
+    eye = np.eye(d)
+    # the input c0 + c1 tau + c2 tau^2 with c0 = a + cd v + kd x - f0/m, c1 = cd a + kd v -
+    # (f1 - f0)/(m tau_l), c2 = kd a / 2; and the input at the block's last tick
+    top = np.concatenate([Z, kd * T0, cd * T0 + kd * T1, T0 + cd * T1 + 0.5 * kd * T2,
+                          -T0 / m + T1 / (m * tl), -T1 / (m * tl)], axis=1)
+    end_input = np.concatenate([np.zeros((d, Z.shape[1])), kd * eye, (cd + kd * tl) * eye,
+                                (1.0 + cd * tl + 0.5 * kd * tl * tl) * eye, np.zeros((d, d)), -eye / m], axis=1)
+    return Z, Gn, np.concatenate([top, end_input])
+
+
 def _row_reader(grid: NDArray[np.float64], table: NDArray[np.float64]):
-    """``read(ph) -> list``: the rows of ``table`` interpolated linearly at one phase (clipped to
+    """``read(ph) -> list``: the row of ``table`` interpolated linearly at one phase (clipped to
     the grid), as floats — by index arithmetic on a uniform grid, else ``np.interp``."""
     if is_uniform(grid):
         g0, last = float(grid[0]), grid.shape[0] - 2
         inv_h = (grid.shape[0] - 1) / (float(grid[-1]) - g0)
         k = table.shape[1]
-        flat = table.ravel().tolist()  # one list of floats (floats, unlike rows, are no garbage-collector work)
+        # each row and its step to the next, as flat lists of floats (floats, unlike lists of
+        # rows, are no work for the garbage collector)
+        lower, step = table[:-1].ravel().tolist(), np.diff(table, axis=0).ravel().tolist()
 
         def read(ph: float) -> list:
             pos = (ph - g0) * inv_h
-            i = min(max(int(pos), 0), last)
-            w = min(max(pos - i, 0.0), 1.0)
+            i = int(pos)
+            if i > last:
+                i = last
+            elif i < 0:
+                i = 0
+            w = pos - i
+            if w > 1.0:
+                w = 1.0
+            elif w < 0.0:
+                w = 0.0
             a = i * k
-            return [flat[a + j] + w * (flat[a + k + j] - flat[a + j]) for j in range(k)]
+            b = a + k
+            return [x + w * y for x, y in zip(lower[a:b], step[a:b])]
 
         return read
     lookup = _lerp_table(grid, table)

@@ -120,10 +120,12 @@ def test_tracker_equals_the_tick_by_tick_oracle() -> None:
         got = tracked_reference(*args)
         for g, w in zip(got, want, strict=True):
             np.testing.assert_allclose(g, w, rtol=0, atol=1e-9 * max(1.0, float(np.abs(w).max())))
-        # the law tabulated at four phases per tick: the same within a micronewton
-        ph_tab = np.linspace(0.0, 1.0, 4 * int(round(T * 1000)) + 1)
-        tab = tracked_reference(*args, force_of_phase=(ph_tab, law(ph_tab * T, None, None)))
-        np.testing.assert_allclose(tab[3], want[3], rtol=0, atol=1e-6)
+        # the law tabulated on the plan's phases: the same within linear interpolation's error,
+        # h^2 / 8 max|f''| for the law 3 sin(1.3 t) on a grid of h = T / 1000 s
+        phase_grid = args[1]
+        tab = tracked_reference(*args, force_of_phase=law(phase_grid * T, None, None))
+        interpolation = (T / (phase_grid.shape[0] - 1)) ** 2 / 8.0 * 3.0 * 1.3**2
+        np.testing.assert_allclose(tab[3], want[3], rtol=0, atol=1.01 * interpolation)
         np.testing.assert_allclose(tab[4], want[4], rtol=0, atol=1e-7)
         assert abs(got[4][-1] - 1.0) < 1e-9 or speed < 1.0  # a faster patient's phase reaches the end
 
