@@ -110,7 +110,7 @@ def tracked_reference(
     x0: NDArray[np.float64],
     cfg: TrackingConfig = TrackingConfig(),
     *,
-    force_of_phase: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    force_of_phase: NDArray[np.float64] | None = None,
 ):
     """Run the phase-tracked iteration block by block; return the reference it produced.
 
@@ -364,7 +364,7 @@ def _row_reader(grid: NDArray[np.float64], table: NDArray[np.float64]):
                 w = 0.0
             a = i * k
             b = a + k
-            return [x + w * y for x, y in zip(lower[a:b], step[a:b])]
+            return [x + w * y for x, y in zip(lower[a:b], step[a:b], strict=True)]
 
         return read
     lookup = _lerp_table(grid, table)

@@ -1,4 +1,5 @@
-"""The numerical core stays lint- and type-clean (ruff and mypy, configured in pyproject.toml)."""
+"""The project stays lint-clean (ruff, everywhere) and its packages type-clean (mypy on controller and
+server); both configured in pyproject.toml."""
 
 from __future__ import annotations
 
@@ -13,11 +14,11 @@ def _run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
 
 
-def test_ruff_controller() -> None:
-    res = _run("ruff", "check", "controller")
+def test_ruff() -> None:
+    res = _run("ruff", "check", ".")
     assert res.returncode == 0, res.stdout + res.stderr
 
 
-def test_mypy_controller() -> None:
+def test_mypy_controller_and_server() -> None:
     res = _run("mypy")
     assert res.returncode == 0, res.stdout + res.stderr

@@ -289,7 +289,7 @@ def warm_up(buf_size: int, spin_s: float, ring_rows: int, ticks: int = 100) -> N
     ticks to catch up. Warmed, the first real tick is like any other."""
     from controller.hman import IterationInputs, IterationStepper, RobotParams
 
-    t = np.arange(ticks) * 1e-3
+    t = np.arange(ticks, dtype=np.float64) * 1e-3
     x = np.full((ticks, 1), 0.1)
     z = np.zeros((ticks, 1))
     inputs = IterationInputs(t, x, z, z, z, x, z, z, np.array([[100.0]]))

@@ -17,7 +17,7 @@ from server.errors import ValidationFailed, rebase_field
 
 PREVIEW_POINTS = 201
 # paper-dmp's defaults (controller.learners.PaperDMP): N = 10 basis functions, alpha, beta, c.
-DMP_DEFAULTS = {"n_basis": 10, "alpha": 5.66, "beta": 6.55, "c": 4.94}
+DMP_DEFAULTS: dict[str, Any] = {"n_basis": 10, "alpha": 5.66, "beta": 6.55, "c": 4.94}
 
 
 def _unit(start: np.ndarray, goal: np.ndarray) -> np.ndarray:
