@@ -214,13 +214,14 @@ def tracked_reference(
     sp_b: list[int] = []  # the setpoint blocks, their start phase and rate, and what they sent
     sp_phi: list[float] = []
     sp_omega: list[float] = []
-    sp_sent: list[float] = []  # 5 d floats per block
+    sp_sent: list[float] = []  # 5 d floats per block: x, x', x'' (not yet times the rate), f0, f1
     phi, omega = 0.0, 1.0 / duration_s
     z = [0.0] * (2 * d)  # the reference's share of the state (and, after the first block, its last input)
     prev_end = 0.0  # the phase of the last block's last tick
     # the rate's powers on what a setpoint block sends, [z; x; x'; x''; f0; f1] (z of a later block)
     scale = np.ones(8 * d)
     v_at, a_at = slice(4 * d, 5 * d), slice(5 * d, 6 * d)  # (a first block's map takes the last 7 d)
+    S_full = None  # the map of a full later block, the one nearly every block uses
     for b in range(n_blocks):
         k0, k1 = bounds[b], bounds[b + 1]
         first = b == 0
@@ -246,14 +247,19 @@ def tracked_reference(
                 f01 = row[3 * d :] + read_law(ph_end)
             else:
                 f01 = law(np.array([phi, ph_end]), omega).ravel().tolist()
-            sent = row[: 3 * d] + f01  # x, x', x'' (to be scaled by the rate), f0, f1
+            sent = row[: 3 * d] + f01
             sp_b.append(b)
             sp_phi.append(phi)
             sp_omega.append(omega)
             sp_sent.extend(sent)
             scale[v_at] = omega
             scale[a_at] = omega * omega
-            S = block_maps(length, first)[2]
+            if length == cfg.block and not first:
+                if S_full is None:
+                    S_full = block_maps(length, first)[2]
+                S = S_full
+            else:
+                S = block_maps(length, first)[2]
             out = (S @ (np.array(z + sent) * scale[-S.shape[1] :])).tolist()
             z = out[d:]
             if first:  # the mean phase of ticks k0..k1
@@ -294,22 +300,42 @@ def tracked_reference(
         phi = min(max(phi + rate * tau_l, ph_lo), ph_hi)
         omega = min(max(omega + ki * delta * tau_l, w_lo), w_hi)
 
-    if sp_b:  # the setpoint blocks' ticks, all at once
+    if sp_sent:  # the setpoint blocks' ticks, all at once: the full blocks together, any other alone
         blocks = np.array(sp_b)
-        k0_, k1_ = k0s[blocks], k1s[blocks]
-        lo_ = np.where(blocks == 0, k0_, k0_ + 1)
-        counts = k1_ - lo_ + 1
-        ticks = np.arange(int(counts.sum())) + np.repeat(lo_ - (np.cumsum(counts) - counts), counts)
-        tau = ((ticks - np.repeat(k0_, counts)) * dt)[:, None]
-        om_t = np.repeat(np.array(sp_omega), counts)[:, None]
-        sent_t = np.repeat(np.array(sp_sent).reshape(-1, 5 * d), counts, axis=0)
-        x, v, a, f0, f1 = (sent_t[:, i * d : (i + 1) * d] for i in range(5))
-        v, a = v * om_t, a * om_t**2
-        x_r[ticks] = x + tau * (v + 0.5 * tau * a)
-        v_r[ticks] = v + tau * a
-        a_r[ticks] = a
-        f_d[ticks] = f0 + (f1 - f0) * (tau / np.repeat((k1_ - k0_) * dt, counts)[:, None])
-        phi_all[ticks] = np.repeat(np.array(sp_phi), counts) + om_t[:, 0] * tau[:, 0]
+        sent = np.array(sp_sent).reshape(-1, 5, d)  # x, x', x'', f0, f1 per block
+        om, ph0 = np.array(sp_omega), np.array(sp_phi)
+        k0_, length_ = k0s[blocks], k1s[blocks] - k0s[blocks]
+        full = length_ == cfg.block
+
+        def fill(sel: NDArray[np.intp], offsets: NDArray[np.intp]) -> None:
+            """Ticks ``k0 + offsets`` of the setpoint blocks ``sel`` (one length among them)."""
+            tau = (offsets * dt)[None, :, None]
+            w = om[sel][:, None]
+            x, f0, f1 = sent[sel, 0][:, None], sent[sel, 3][:, None], sent[sel, 4][:, None]
+            v, a = (sent[sel, 1] * w)[:, None], (sent[sel, 2] * (w * w))[:, None]
+            values = (x + tau * (v + 0.5 * tau * a), v + tau * a, a + 0.0 * tau,
+                      f0 + (f1 - f0) * (tau / (length_[sel] * dt)[:, None, None]))
+            phases = ph0[sel][:, None] + w * tau[:, :, 0]
+            first_tick = int(k0_[sel[0]] + offsets[0])
+            span = first_tick + sel.shape[0] * offsets.shape[0]
+            if np.array_equal(k0_[sel] + offsets[0], first_tick + offsets.shape[0] * np.arange(sel.shape[0])):
+                ticks: slice | NDArray[np.intp] = slice(first_tick, span)  # consecutive blocks: one run
+                values = tuple(val.reshape(-1, d) for val in values)
+                phases = phases.ravel()
+            else:
+                ticks = k0_[sel][:, None] + offsets[None, :]
+            for out, val in zip((x_r, v_r, a_r, f_d), values, strict=True):
+                out[ticks] = val
+            phi_all[ticks] = phases
+
+        if full.any():
+            fill(np.flatnonzero(full), np.arange(1, cfg.block + 1))
+        for i in np.flatnonzero(~full).tolist():
+            fill(np.array([i]), np.arange(1, int(length_[i]) + 1))
+        if blocks[0] == 0:  # the first tick: the first setpoint itself
+            w0 = om[0]
+            x_r[0], v_r[0], a_r[0], f_d[0] = sent[0, 0], sent[0, 1] * w0, sent[0, 2] * (w0 * w0), sent[0, 3]
+            phi_all[0] = ph0[0]
     return x_r, v_r, a_r, f_d, phi_all
 
 
@@ -346,9 +372,11 @@ def _row_reader(grid: NDArray[np.float64], table: NDArray[np.float64]):
         g0, last = float(grid[0]), grid.shape[0] - 2
         inv_h = (grid.shape[0] - 1) / (float(grid[-1]) - g0)
         k = table.shape[1]
-        # each row and its step to the next, as flat lists of floats (floats, unlike lists of
-        # rows, are no work for the garbage collector)
-        lower, step = table[:-1].ravel().tolist(), np.diff(table, axis=0).ravel().tolist()
+        # each row and its step to the next, flat, seen through memoryviews: an item is a Python
+        # float, as from a list, without converting the table's every number first
+        lower = memoryview(np.ascontiguousarray(table[:-1], dtype=np.float64).ravel())
+        step = memoryview(np.ascontiguousarray(np.diff(table, axis=0), dtype=np.float64).ravel())
+        cols = range(k)
 
         def read(ph: float) -> list:
             pos = (ph - g0) * inv_h
@@ -363,8 +391,7 @@ def _row_reader(grid: NDArray[np.float64], table: NDArray[np.float64]):
             elif w < 0.0:
                 w = 0.0
             a = i * k
-            b = a + k
-            return [x + w * y for x, y in zip(lower[a:b], step[a:b], strict=True)]
+            return [lower[a + j] + w * step[a + j] for j in cols]
 
         return read
     lookup = _lerp_table(grid, table)
