@@ -374,8 +374,8 @@ def _row_reader(grid: NDArray[np.float64], table: NDArray[np.float64]):
         k = table.shape[1]
         # each row and its step to the next, flat, seen through memoryviews: an item is a Python
         # float, as from a list, without converting the table's every number first
-        lower = memoryview(np.ascontiguousarray(table[:-1], dtype=np.float64).ravel())
-        step = memoryview(np.ascontiguousarray(np.diff(table, axis=0), dtype=np.float64).ravel())
+        lower = np.ascontiguousarray(table[:-1], dtype=np.float64).ravel().data
+        step = np.ascontiguousarray(np.diff(table, axis=0), dtype=np.float64).ravel().data
         cols = range(k)
 
         def read(ph: float) -> list:
