@@ -262,9 +262,11 @@ class RunResult:
 def run_session(scenario: dict[str, Any], *, keep_traces: bool = False):
     """Run a scenario with :class:`SessionRun`, as ``controller.scenario.run`` does.
 
-    Returns ``(summary, traces, learner_state)``; ``traces`` is one dict of arrays per iteration
-    (``None`` unless ``keep_traces``). A session the safety supervisor gives up on
-    (``SafetyLimitError``) keeps what it did and records why in ``summary["aborted"]``.
+    Returns ``(summary, traces, state)``; ``traces`` is one dict of arrays per iteration
+    (``None`` unless ``keep_traces``); ``state`` is the learner's state as the session holds it
+    in memory (:attr:`SessionRun.state`: it may hold arrays; :meth:`SessionRun.learner_state` is
+    its JSON form, which a study does not need whole). A session the safety supervisor gives up
+    on (``SafetyLimitError``) keeps what it did and records why in ``summary["aborted"]``.
     """
     from controller.errors import SafetyLimitError
     from controller.session import SessionRun
@@ -287,7 +289,7 @@ def run_session(scenario: dict[str, Any], *, keep_traces: bool = False):
         records.append(rec)
         if keep_traces:
             traces.append(tr)
-    state = session.learner_state()
+    state = session.state
     summary = {
         "scenario": session.scenario.to_dict(),
         "method": session.scenario.method,
@@ -301,10 +303,12 @@ def run_session(scenario: dict[str, Any], *, keep_traces: bool = False):
 
 
 def _run(study, case, method, seed, condition, scenario, keep_traces) -> RunResult:
+    from controller.jsonvalues import jsonable
+
     summary, traces, state = run_session(scenario, keep_traces=keep_traces)
     if traces:  # for the figures only: at most ~1000 samples a line
         traces = [{k: v[:: max(1, v.shape[0] // 1000)] for k, v in tr.items()} for tr in traces]
-    small = {k: state[k] for k in ("eta_h", "mu", "gain_scale", "trials", "model", "K") if k in state}
+    small = jsonable({k: state[k] for k in ("eta_h", "mu", "gain_scale", "trials", "model", "K") if k in state})
     return RunResult(study, case, method, seed, condition, summary, traces, small)
 
 

@@ -32,6 +32,7 @@ from controller.hman import (
     clamp_to_workspace,
     simulate_iteration,
 )
+from controller.jsonvalues import jsonable as _jsonable
 from controller.learners import Measurement, Plan, Task, get_learner
 from controller.scenario import Scenario, parse
 from controller.tracking import tracked_reference
@@ -339,15 +340,3 @@ def _nominal_path(sc: Scenario) -> dict[str, np.ndarray]:
 
         x, v, _ = minimum_jerk_derivatives(t, sc.patient.start, sc.patient.goal, sc.iteration_s)
     return {"nominal_position": x, "nominal_velocity": v}
-
-
-def _jsonable(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {k: _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, np.generic):
-        return v.item()
-    return v

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.jsonvalues import jsonable
 from controller.metrics import session_metrics
 
 __all__ = ["EXPORT_FORMAT", "session_to_csv", "session_to_json", "to_jsonable"]
@@ -38,20 +39,7 @@ def to_jsonable(value: Any) -> Any:
 
     The result passes ``json.dumps(..., allow_nan=False)``.
     """
-    if isinstance(value, Mapping):
-        return {str(k): to_jsonable(v) for k, v in value.items()}
-    if isinstance(value, np.ndarray):
-        return to_jsonable(value.tolist())
-    if isinstance(value, (list, tuple)):
-        return [to_jsonable(v) for v in value]
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        v = float(value)
-        return v if math.isfinite(v) else None
-    return value
+    return jsonable(value, strict=True)
 
 
 def _cell(value: Any) -> str:

@@ -8,29 +8,14 @@ from typing import Any
 
 import numpy as np
 
+from controller.jsonvalues import jsonable as _jsonable
+
 TRACE_KEYS = ("t_s", "x_m", "x_r_m", "x_h_m", "f_h_n", "f_true_n", "f_d_n")
 
 
 def jsonable(v: Any) -> Any:
     """Plain JSON values: numpy scalars and arrays become Python numbers and lists; NaN/inf become None."""
-    if isinstance(v, dict):
-        return {str(k): jsonable(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        if all(type(x) is float for x in v) and all(map(math.isfinite, v)):
-            return list(v)  # the common case (a learner's sample vectors), without a call per number
-        return [jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        if v.dtype.kind in "biu" or (v.dtype.kind == "f" and bool(np.isfinite(v).all())):
-            return v.tolist()  # already plain Python numbers, none of them NaN or inf
-        return jsonable(v.tolist())
-    if isinstance(v, bool | np.bool_):
-        return bool(v)
-    if isinstance(v, int | np.integer):
-        return int(v)
-    if isinstance(v, float | np.floating):
-        f = float(v)
-        return f if math.isfinite(f) else None
-    return v
+    return _jsonable(v, strict=True)
 
 
 def encode_json(v: Any) -> str:
