@@ -137,11 +137,9 @@ def tracked_reference(
     """
     n, d = x_h.shape
     dt = robot.dt
-    # the tables' phase derivatives (on a uniform grid by its spacing: the same numbers, faster)
-    spacing = (phase_grid[-1] - phase_grid[0]) / (phase_grid.shape[0] - 1) if is_uniform(phase_grid) else phase_grid
-    dxr = np.gradient(x_ref, spacing, axis=0)
-    ddxr = np.gradient(dxr, spacing, axis=0)
-    dxh = np.gradient(x_int, spacing, axis=0)
+    dxr = _derivative(x_ref, phase_grid)
+    ddxr = _derivative(dxr, phase_grid)
+    dxh = _derivative(x_int, phase_grid)
     eps = (cfg.eps_frac * float(np.max(np.linalg.norm(dxh, axis=1)))) ** 2 + 1e-12
     kinv = np.linalg.inv(stiffness_est)
     w_n = cfg.omega_n_rad_s if cfg.omega_n_rad_s is not None else 20.0 * duration_s**-0.8
@@ -190,9 +188,9 @@ def tracked_reference(
     read_int = _row_reader(phase_grid, np.concatenate([dxh, x_int], axis=1))
     steps = np.arange(cfg.block + 1) * dt
     maps_key = (kd, cd, m, dt, d, stiffness_true.tobytes())
-    maps: dict[tuple[int, bool], tuple] = {}
+    maps: dict[tuple[int, bool, int], NDArray[np.float64]] = {}
 
-    def block_maps(length: int, first: bool):
+    def block_maps(length: int, first: bool, which: int) -> NDArray[np.float64]:
         """``(Z, Gn, S)`` for a block of ``length`` ticks. ``[through mean x; end state]`` of the
         reference's share is ``Z z + Gn u_new``, with z = [state; the input at the block's first
         tick] (a later block) or the state (the first block, whose first input is new). ``S`` is
@@ -201,12 +199,13 @@ def tracked_reference(
         the law ``f0``, ``f1`` at its two ends (the input ``c0 + c1 tau + c2 tau^2`` of the
         module's docstring, folded into the map). The maps of the mean position are remembered
         across calls (every iteration of a session has the same loop); the detector's
-        ``through`` (the learner's stiffness) is applied here."""
-        hit = maps.get((length, first))
+        ``through`` (the learner's stiffness) is applied here, to the one asked for: ``which``
+        0, 1 or 2 for ``Z``, ``Gn`` or ``S``."""
+        hit = maps.get((length, first, which))
         if hit is None:
-            Z, Gn, S = recall(_MAPS, (maps_key, length, first),
-                              lambda: _setpoint_maps(sys, kd, cd, m, d, length, first, steps), 16)
-            hit = maps[(length, first)] = tuple(np.concatenate([through @ M[:d], M[d:]]) for M in (Z, Gn, S))
+            M = recall(_MAPS, (maps_key, length, first),
+                       lambda: _setpoint_maps(sys, kd, cd, m, d, length, first, steps), 16)[which]
+            hit = maps[(length, first, which)] = np.concatenate([through @ M[:d], M[d:]])
         return hit
 
     x_r, v_r, a_r, f_d = (np.empty((n, d)) for _ in range(4))
@@ -256,10 +255,10 @@ def tracked_reference(
             scale[a_at] = omega * omega
             if length == cfg.block and not first:
                 if S_full is None:
-                    S_full = block_maps(length, first)[2]
+                    S_full = block_maps(length, first, 2)
                 S = S_full
             else:
-                S = block_maps(length, first)[2]
+                S = block_maps(length, first, 2)
             out = (S @ (np.array(z + sent) * scale[-S.shape[1] :])).tolist()
             z = out[d:]
             if first:  # the mean phase of ticks k0..k1
@@ -279,7 +278,7 @@ def tracked_reference(
             if length == 0:
                 break
             uref = ar + cd * vr + kd * xr - fd / m
-            Z, Gn, _ = block_maps(length, first)
+            Z, Gn = block_maps(length, first, 0), block_maps(length, first, 1)
             out = (Z @ np.array(z) + Gn @ uref.ravel()).tolist() + uref[-1].tolist()
             z = out[d:]
             ph_mid = (float(ph.sum()) + (0.0 if first else prev_end)) / (length + 1)
@@ -296,9 +295,12 @@ def tracked_reference(
             num += slope * (out[j] + pat_mean[bd + j] - at[d + j])
             den += slope * slope
         delta = num / (den + eps)
-        rate = min(max(omega + kp * delta, w_lo), w_hi)
-        phi = min(max(phi + rate * tau_l, ph_lo), ph_hi)
-        omega = min(max(omega + ki * delta * tau_l, w_lo), w_hi)
+        rate = omega + kp * delta
+        rate = w_lo if rate < w_lo else w_hi if rate > w_hi else rate
+        phi += rate * tau_l
+        phi = ph_lo if phi < ph_lo else ph_hi if phi > ph_hi else phi
+        omega += ki * delta * tau_l
+        omega = w_lo if omega < w_lo else w_hi if omega > w_hi else omega
 
     if sp_sent:  # the setpoint blocks' ticks, all at once: the full blocks together, any other alone
         blocks = np.array(sp_b)
@@ -308,25 +310,31 @@ def tracked_reference(
         full = length_ == cfg.block
 
         def fill(sel: NDArray[np.intp], offsets: NDArray[np.intp]) -> None:
-            """Ticks ``k0 + offsets`` of the setpoint blocks ``sel`` (one length among them)."""
-            tau = (offsets * dt)[None, :, None]
+            """Ticks ``k0 + offsets`` of the setpoint blocks ``sel`` (one length among them).
+            Computed as (tick in block, block and axis): numpy's loops then run along the blocks,
+            not along the one or two axes."""
+            n_sel, n_off = sel.shape[0], offsets.shape[0]
+            tau = (offsets * dt)[:, None]
             w = om[sel][:, None]
-            x, f0, f1 = sent[sel, 0][:, None], sent[sel, 3][:, None], sent[sel, 4][:, None]
-            v, a = (sent[sel, 1] * w)[:, None], (sent[sel, 2] * (w * w))[:, None]
-            values = (x + tau * (v + 0.5 * tau * a), v + tau * a, a + 0.0 * tau,
-                      f0 + (f1 - f0) * (tau / (length_[sel] * dt)[:, None, None]))
-            phases = ph0[sel][:, None] + w * tau[:, :, 0]
+            x, f0 = sent[sel, 0].reshape(1, -1), sent[sel, 3].reshape(1, -1)
+            df = (sent[sel, 4] - sent[sel, 3]).reshape(1, -1)
+            v, a = (sent[sel, 1] * w).reshape(1, -1), (sent[sel, 2] * (w * w)).reshape(1, -1)
+            span = np.repeat(length_[sel] * dt, d).reshape(1, -1)
+            values = (x + tau * (v + 0.5 * tau * a), v + tau * a, np.broadcast_to(a, (n_off, n_sel * d)),
+                      f0 + df * (tau / span))
+            phases = (ph0[sel][None, :] + tau * om[sel][None, :]).T
             first_tick = int(k0_[sel[0]] + offsets[0])
-            span = first_tick + sel.shape[0] * offsets.shape[0]
-            if np.array_equal(k0_[sel] + offsets[0], first_tick + offsets.shape[0] * np.arange(sel.shape[0])):
-                ticks: slice | NDArray[np.intp] = slice(first_tick, span)  # consecutive blocks: one run
-                values = tuple(val.reshape(-1, d) for val in values)
-                phases = phases.ravel()
+            if np.array_equal(k0_[sel] + offsets[0], first_tick + n_off * np.arange(n_sel)):
+                # consecutive blocks: one run of ticks
+                run = slice(first_tick, first_tick + n_sel * n_off)
+                for out, val in zip((x_r, v_r, a_r, f_d), values, strict=True):
+                    out[run].reshape(n_sel, n_off, d)[...] = val.reshape(n_off, n_sel, d).transpose(1, 0, 2)
+                phi_all[run] = phases.ravel()
             else:
                 ticks = k0_[sel][:, None] + offsets[None, :]
-            for out, val in zip((x_r, v_r, a_r, f_d), values, strict=True):
-                out[ticks] = val
-            phi_all[ticks] = phases
+                for out, val in zip((x_r, v_r, a_r, f_d), values, strict=True):
+                    out[ticks] = val.reshape(n_off, n_sel, d).transpose(1, 0, 2)
+                phi_all[ticks] = phases
 
         if full.any():
             fill(np.flatnonzero(full), np.arange(1, cfg.block + 1))
@@ -363,6 +371,19 @@ def _setpoint_maps(sys, kd: float, cd: float, m: float, d: int, length: int, fir
     end_input = np.concatenate([np.zeros((d, Z.shape[1])), kd * eye, (cd + kd * tl) * eye,
                                 (1.0 + cd * tl + 0.5 * kd * tl * tl) * eye, np.zeros((d, d)), -eye / m], axis=1)
     return Z, Gn, np.concatenate([top, end_input])
+
+
+def _derivative(y: NDArray[np.float64], grid: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``np.gradient(y, grid, axis=0)`` (central differences inside, one-sided at the ends); on a
+    uniform grid written out by its spacing: the same numbers, without np.gradient's general path."""
+    if not is_uniform(grid) or y.shape[0] < 2:
+        return np.gradient(y, grid, axis=0)
+    h = (float(grid[-1]) - float(grid[0])) / (grid.shape[0] - 1)
+    out = np.empty_like(y, dtype=np.float64)
+    out[1:-1] = (y[2:] - y[:-2]) / (2.0 * h)
+    out[0] = (y[1] - y[0]) / h
+    out[-1] = (y[-1] - y[-2]) / h
+    return out
 
 
 def _row_reader(grid: NDArray[np.float64], table: NDArray[np.float64]):
