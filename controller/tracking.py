@@ -30,6 +30,7 @@ phase reaches its end, every tick reads the tables at its own (clipped) phase.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import mul
 
 import numpy as np
 from numpy.typing import NDArray
@@ -217,9 +218,6 @@ def tracked_reference(
     phi, omega = 0.0, 1.0 / duration_s
     z = [0.0] * (2 * d)  # the reference's share of the state (and, after the first block, its last input)
     prev_end = 0.0  # the phase of the last block's last tick
-    # the rate's powers on what a setpoint block sends, [z; x; x'; x''; f0; f1] (z of a later block)
-    scale = np.ones(8 * d)
-    v_at, a_at = slice(4 * d, 5 * d), slice(5 * d, 6 * d)  # (a first block's map takes the last 7 d)
     S_full = None  # the map of a full later block, the one nearly every block uses
     for b in range(n_blocks):
         k0, k1 = bounds[b], bounds[b + 1]
@@ -251,15 +249,14 @@ def tracked_reference(
             sp_phi.append(phi)
             sp_omega.append(omega)
             sp_sent.extend(sent)
-            scale[v_at] = omega
-            scale[a_at] = omega * omega
+            om2 = omega * omega
+            u = z + sent[:d] + [r * omega for r in sent[d : 2 * d]] + [r * om2 for r in sent[2 * d : 3 * d]] + f01
             if length == cfg.block and not first:
                 if S_full is None:
-                    S_full = block_maps(length, first, 2)
-                S = S_full
+                    S_full = _matvec(block_maps(length, first, 2))
+                out = S_full(u)
             else:
-                S = block_maps(length, first, 2)
-            out = (S @ (np.array(z + sent) * scale[-S.shape[1] :])).tolist()
+                out = _matvec(block_maps(length, first, 2))(u)
             z = out[d:]
             if first:  # the mean phase of ticks k0..k1
                 ph_mid = phi + 0.5 * omega * tau_l
@@ -371,6 +368,15 @@ def _setpoint_maps(sys, kd: float, cd: float, m: float, d: int, length: int, fir
     end_input = np.concatenate([np.zeros((d, Z.shape[1])), kd * eye, (cd + kd * tl) * eye,
                                 (1.0 + cd * tl + 0.5 * kd * tl * tl) * eye, np.zeros((d, d)), -eye / m], axis=1)
     return Z, Gn, np.concatenate([top, end_input])
+
+
+def _matvec(M: NDArray[np.float64]):
+    """``apply(u: list) -> list``: ``M @ u`` for a list of floats. A small matrix's rows as tuples
+    and a sum of products per row (no numpy call) for up to 8 columns; numpy's product beyond."""
+    if M.shape[1] > 8:
+        return lambda u: (M @ np.array(u)).tolist()
+    rows = [tuple(r) for r in M.tolist()]
+    return lambda u: [sum(map(mul, r, u)) for r in rows]
 
 
 def _derivative(y: NDArray[np.float64], grid: NDArray[np.float64]) -> NDArray[np.float64]:
