@@ -467,13 +467,14 @@ def test_safety_halts_before_a_restart_still_count_after_the_resume(api, setting
     straight = api.wait(h, api.start_session(h, p["id"], rx["id"], method="fixed-impedance", seed=4)["id"])
     assert straight["status"] == "stopped" and straight["completed_iterations"] == 0
     assert "3 iterations in a row" in straight["error"], straight["error"]
-    assert _halts_in_db(api.app, straight["id"]) == 3
+    assert _halts_in_db(api.app, straight["id"]) == 3 and straight["consecutive_halts"] == 3
 
     gate = GatedPacer(allow=2)
     api.app.state.runner.pacers["fast"] = gate
     s = api.start_session(h, p["id"], rx["id"], method="fixed-impedance", seed=4)
     assert gate.blocked.wait(30)
-    assert _halts_in_db(api.app, s["id"]) == 2 and api.session(h, s["id"])["status"] == "running"
+    running = api.session(h, s["id"])
+    assert _halts_in_db(api.app, s["id"]) == 2 and running["status"] == "running" and running["consecutive_halts"] == 2
 
     restarted_settings = make_settings(settings.database_url, settings.data_dir, runner_processes=True)
     with TestClient(build_app(restarted_settings)) as restarted:

@@ -86,6 +86,11 @@ class SessionRead(Schema):
     status: Status
     iterations_planned: int = Field(description="The `iterations` the session was created with.")
     completed_iterations: int
+    consecutive_halts: int = Field(
+        default=0,
+        description="Safety halts in a row since the last completed iteration: a halted iteration is "
+        "retried with the patient's next movement, and the third halt in a row ends the session.",
+    )
     stop_requested: bool
     error: str | None = Field(
         description="Why the session failed, or why the robot halted it (a safety limit) before it completed."
