@@ -23,8 +23,13 @@ reference at the current phase with its velocity and acceleration, ``x_r(phi)``,
 predicted end (evaluated at the movement's own time ``phi T``) — which the 1 kHz loop runs as a
 constant-acceleration motion with the force linear in between. That is within a micrometre (and
 a tenth of a millinewton) of reading the tables at every tick's phase, and it makes a block's
-input a quadratic in time, whose response is three precomputed columns. In the block where the
-phase reaches its end, every tick reads the tables at its own (clipped) phase.
+input a quadratic in time, so that the block's response is one precomputed linear map of the
+setpoint (the same for every iteration of a session). In the block where the phase reaches its
+end, every tick reads the tables at its own (clipped) phase.
+
+The loop's per-block work is a few dozen float operations, kept in plain Python floats and
+lists (tables read through memoryviews, the map applied as sums of products in 1-D): numpy's
+per-call cost would be most of it.
 """
 
 from __future__ import annotations
