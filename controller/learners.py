@@ -34,7 +34,7 @@ from controller.errors import InputError, UnknownMethodError
 from controller.forces import Prescription
 from controller.hman import clamp_to_workspace
 from controller.memo import array_key, recall, recall_by_identity
-from controller.minjerk import minimum_jerk
+from controller.minjerk import minimum_jerk, minimum_jerk_position
 from controller.rls import RLSState, poly_features, poly_gradient, rls_init, rls_update
 
 __all__ = ["Task", "Measurement", "Plan", "Learner", "LEARNERS", "get_learner", "performance_index"]
@@ -568,7 +568,20 @@ def _leave_at_rest(phase: NDArray[np.float64], x: NDArray[np.float64], tau: floa
     s0 = (-3.0 * x[0] + 4.0 * x[1] - x[2]) / (2.0 * h)  # the initial slope [m per unit phase]
     if not np.any(s0):
         return x
-    return x - np.multiply.outer(phase * np.exp(-phase / tau), s0)
+    return x - np.multiply.outer(_rest_ramp(phase, tau), s0)
+
+
+_RAMP_MEMO: dict[tuple, Any] = {}
+
+
+def _rest_ramp(phase: NDArray[np.float64], tau: float) -> NDArray[np.float64]:
+    """``phi exp(-phi / tau)`` on ``phase``, remembered for a read-only grid (the plan's, shared)."""
+    def ramp() -> NDArray[np.float64]:
+        return phase * np.exp(-phase / tau)
+
+    if phase.flags.writeable:
+        return ramp()
+    return recall_by_identity(_RAMP_MEMO, (phase,), tau, ramp, 8)
 
 
 #: the phase grid best plans on (read-only: plans, the tracking-error memory and the tracker share it)
@@ -647,11 +660,22 @@ class Best:
     # -- the model ---------------------------------------------------------------------------
 
     def _prior(self, task: Task, state, phase: NDArray[np.float64], eta: float | None = None) -> NDArray[np.float64]:
-        t = phase * task.iteration_s
-        if state["prior"] is None:
-            return minimum_jerk(t, task.start, task.goal, state["eta"] if eta is None else eta)
-        grid, table = self._prior_samples(state["prior"], task.iteration_s)
-        return np.stack([np.interp(phase, grid, table[:, d]) for d in range(table.shape[1])], axis=1)
+        if state["prior"] is None:  # (the task's start and goal were checked when it was made)
+            return minimum_jerk_position(phase * task.iteration_s, np.asarray(task.start, dtype=float),
+                                         np.asarray(task.goal, dtype=float), state["eta"] if eta is None else eta)
+        prior = state["prior"]
+
+        def sampled() -> NDArray[np.float64]:
+            grid, table = self._prior_samples(prior, task.iteration_s)
+            x = np.stack([np.interp(phase, grid, table[:, d]) for d in range(table.shape[1])], axis=1)
+            x.flags.writeable = False  # (shared by every plan that asks again)
+            return x
+
+        if phase.flags.writeable:
+            return sampled()
+        # on a read-only grid (the plan's) the demonstration prior is the same every iteration
+        return recall_by_identity(self.__dict__.setdefault("_prior_on_memo", {}), (prior, phase), task.iteration_s,
+                                  sampled, 8)
 
     def _prior_samples(self, prior: dict[str, Any], iteration_s: float):
         # the prior object stays the same through a session: remember it by identity (keeping a
@@ -1055,7 +1079,7 @@ class Best:
         xh = self.intended(task, state, phase)
         ident = self._identifying(state)
         K = np.asarray(state["K"]) if state["K"] is not None else np.eye(task.dims) * state["K0"]
-        Kinv = np.linalg.inv(K)
+        Kinv = 1.0 / K if task.dims == 1 else np.linalg.inv(K)  # (a 1 x 1 inverse is 1 / k, exactly)
         x = xh.copy()
         if ident:
             # a small known perturbation the phase basis cannot express, so that iteration 1 alone
@@ -1078,7 +1102,7 @@ class Best:
         # every iteration (a 1-D constant law, f_d(0) != 0, walked the reference's start off to the
         # plate's edge). Here x_h^ already starts at x0, and with f_d(0) = 0 this is a no-op.
         target = clamp_to_workspace(x)
-        held = np.any(target != x, axis=1)  # where the prescription would take the target off the plate
+        moved = target != x  # where the prescription would take the target off the plate
         x = target
         d0 = self._x0(task, state) - x[0]
         if d0.any():
@@ -1100,8 +1124,8 @@ class Best:
         x = _leave_at_rest(phase, x, START_RAMP_S / task.iteration_s)
         plan = {"kind": "samples", "phase": phase, "x": x, "duration_s": task.iteration_s,
                 "tracking": tracking, "x_h": xh, "stiffness": K.tolist(), "prescribed": not ident}
-        if held.any():
-            plan["held"] = held  # (the session reports the time: reference_clamped_s)
+        if moved.any():  # (per sample only when any: the flat test is the cheap one)
+            plan["held"] = moved.any(axis=1)  # (the session reports the time: reference_clamped_s)
         return Plan(plan, not ident, "identification" if ident else "learning", params)
 
     def update(self, task: Task, state: dict[str, Any], meas: Measurement) -> dict[str, Any]:

@@ -14,7 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from controller.errors import InputError
 
-__all__ = ["minimum_jerk", "minimum_jerk_derivatives", "minimum_jerk_duration_gradient"]
+__all__ = ["minimum_jerk", "minimum_jerk_position", "minimum_jerk_derivatives", "minimum_jerk_duration_gradient"]
 
 
 def _check(
@@ -48,6 +48,14 @@ def minimum_jerk(t: ArrayLike, start: ArrayLike, goal: ArrayLike, duration: floa
     x : ndarray, shape (n_steps, n_dims) [m]
     """
     t, x0, xf = _check(t, start, goal, duration)
+    return minimum_jerk_position(t, x0, xf, duration)
+
+
+def minimum_jerk_position(t: NDArray[np.float64], x0: NDArray[np.float64], xf: NDArray[np.float64],
+                          duration: float) -> NDArray[np.float64]:
+    """:func:`minimum_jerk` without its input checks, for a caller whose inputs are known valid:
+    ``t`` (n_steps,) and ``x0``, ``xf`` (n_dims,) float arrays, ``duration > 0`` (``best`` plans on
+    its own grid with a bounded duration; on 1000 samples the checks cost more than the polynomial)."""
     tau = np.clip(t / duration, 0.0, 1.0)
     # x = (x0 - xf)(15 tau^4 - 6 tau^5 - 10 tau^3) + x0 = x0 + (xf - x0) tau^3 (10 - 15 tau + 6 tau^2)
     shape = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
