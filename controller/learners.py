@@ -470,10 +470,21 @@ def _bin_average(t: NDArray[np.float64], arrays: list[NDArray[np.float64]], n_bi
     # sample i is in bin k when edges[k] <= t_i < edges[k + 1]: bin k starts at the first t_i >= edges[k]
     bounds = np.searchsorted(t, edges, side="left")
     counts = np.diff(bounds)
-    starts = bounds[:-1][counts > 0]
-    counts = counts[counts > 0].astype(float)
+    filled = counts > 0
+    starts = bounds[:-1][filled]
+    counts = counts[filled].astype(float)
     out = [np.add.reduceat(a, starts, axis=0) / counts[:, None] for a in arrays]
     return np.add.reduceat(t, starts) / counts, out, counts
+
+
+def _difference(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``a - b`` for (n, dims) arrays of one shape, a column at a time: the same values, but a view
+    whose rows are farther apart than its columns (the handle position, a slice of the simulated
+    state) would run numpy's inner loop over each row's one or two elements, ~4x slower."""
+    out = np.empty(a.shape)
+    for d in range(a.shape[1]):
+        np.subtract(a[:, d], b[:, d], out=out[:, d])
+    return out
 
 
 def _gauss_basis(phase: NDArray[np.float64], n: int) -> NDArray[np.float64]:
@@ -810,11 +821,16 @@ class Best:
             x0 = float(task.start[0])
             if "wxf" not in st:  # (the stacked bins' own sums, once per fit)
                 xt, f1, w = st["x"][:, 0] - x0, st["f"][:, 0], st["w"]
-                st["wxf"] = np.stack([w * xt, w * f1], axis=1)  # (n, 2)
-                st["xx"], st["xf"] = float(np.dot(w * xt, xt)), float(np.dot(w * xt, f1))
+                wx = w * xt
+                st["wxf"] = np.stack([wx, w * f1], axis=1)  # (n, 2)
+                st["xx"], st["xf"] = float(np.dot(wx, xt)), float(np.dot(wx, f1))
+                st["phase_max"] = float(st["phase"].max())
             L = float(task.goal[0]) - x0
-            tau = np.multiply.outer(task.iteration_s / e, st["phase"])  # (g, n), >= 0
-            np.minimum(tau, 1.0, out=tau)
+            c = task.iteration_s / e
+            tau = np.multiply.outer(c, st["phase"])  # (g, n), >= 0
+            # tau <= max(c) max(phase) (a rounded product is monotone): the clip only when that passes 1
+            if float(c.max()) * st["phase_max"] > 1.0:
+                np.minimum(tau, 1.0, out=tau)
             s = tau * 6.0  # s = ((6 tau - 15) tau + 10) tau^3  (ilc Eq. (39)), in place
             s -= 15.0
             s *= tau
@@ -837,7 +853,9 @@ class Best:
     def _closed_1d(state, st: dict[str, Any], S1: NDArray[np.float64], T1: NDArray[np.float64]):
         """The 1-D stiffness from ``S = sum w d^2`` and ``T = sum w d f`` per candidate, with the weak
         prior ``k ~= K0``: (K (g, 1, 1), zeta (g, 0), residual (g,))."""
-        lam1 = state["prior_weight"] * float(st["w"].sum())
+        if "w_sum" not in st:  # (once per fit)
+            st["w_sum"] = float(st["w"].sum())
+        lam1 = state["prior_weight"] * st["w_sum"]
         k = (lam1 * state["K0"] - T1) / (S1 + lam1 + 1e-9)
         resid1 = st["fWf"] + 2 * k * T1 + k * k * S1 + lam1 * (k - state["K0"]) ** 2
         return k[:, None, None], np.zeros((k.shape[0], 0)), resid1
@@ -934,13 +952,14 @@ class Best:
     @staticmethod
     def _vertex(x: NDArray[np.float64], c: NDArray[np.float64]) -> float | None:
         """The vertex of the parabola through three points (any spacing); None unless convex."""
-        if not (x[0] < x[1] < x[2]):
+        (x0, x1, x2), (c0, c1, c2) = x.tolist(), c.tolist()  # (Python floats: the same arithmetic, cheaper)
+        if not (x0 < x1 < x2):
             return None
-        d1, d2 = (c[1] - c[0]) / (x[1] - x[0]), (c[2] - c[1]) / (x[2] - x[1])
-        curv = (d2 - d1) / (x[2] - x[0])
+        d1, d2 = (c1 - c0) / (x1 - x0), (c2 - c1) / (x2 - x1)
+        curv = (d2 - d1) / (x2 - x0)
         if not curv > 0:
             return None
-        return float(0.5 * (x[0] + x[1]) - d1 / (2 * curv))
+        return 0.5 * (x0 + x1) - d1 / (2 * curv)
 
     def _refine(self, evaluate, lo: float, hi: float, pts: NDArray[np.float64], cost: NDArray[np.float64],
                 xatol: float = 1e-5) -> None:
@@ -975,8 +994,8 @@ class Best:
 
         def evaluate(etas: NDArray[np.float64]) -> NDArray[np.float64]:
             K, zeta, cost = self._solve_batch(task, state, etas, stacked)
-            for i, e in enumerate(etas):
-                tried[float(e)] = (float(cost[i]), K[i], zeta[i])
+            for e, c, k_e, z_e in zip(etas.tolist(), cost.tolist(), K, zeta, strict=True):
+                tried[e] = (c, k_e, z_e)
             return cost
 
         if state["prior"] is not None and state["data"]:
@@ -1133,7 +1152,7 @@ class Best:
         T = meas.duration_s
         phase = meas.t / T if T > 0 else meas.t
         n_bins = min(state["n_bins"], meas.t.shape[0])
-        ph, (x, f, e), w = _bin_average(phase, [meas.x, meas.f_h, meas.x - meas.x_r], n_bins)
+        ph, (x, f, e), w = _bin_average(phase, [meas.x, meas.f_h, _difference(meas.x, meas.x_r)], n_bins)
         # arrays in memory; the saved state is JSON (SessionRun.learner_state)
         x0 = np.asarray(meas.x[0], dtype=float)  # where the handle started (at rest: where the hand meant to be)
         entry = {"phase": ph, "x": x, "f": f, "w": w / w.sum(), "x0": x0}
