@@ -469,7 +469,7 @@ def _bin_average(t: NDArray[np.float64], arrays: list[NDArray[np.float64]], n_bi
     edges = t[0] + np.arange(n_bins + 1) * ((t[-1] + 1e-12 - t[0]) / n_bins)  # (np.linspace, cheaper)
     # sample i is in bin k when edges[k] <= t_i < edges[k + 1]: bin k starts at the first t_i >= edges[k]
     bounds = np.searchsorted(t, edges, side="left")
-    counts = np.diff(bounds)
+    counts = bounds[1:] - bounds[:-1]  # (np.diff, without its set-up)
     filled = counts > 0
     starts = bounds[:-1][filled]
     counts = counts[filled].astype(float)
@@ -579,20 +579,26 @@ def _leave_at_rest(phase: NDArray[np.float64], x: NDArray[np.float64], tau: floa
     s0 = (-3.0 * x[0] + 4.0 * x[1] - x[2]) / (2.0 * h)  # the initial slope [m per unit phase]
     if not np.any(s0):
         return x
-    return x - np.multiply.outer(_rest_ramp(phase, tau), s0)
+    return x - np.multiply.outer(_on_grid(_GRID_MEMO, phase, ("rest ramp", tau), lambda: phase * np.exp(-phase / tau)), s0)
 
 
-_RAMP_MEMO: dict[tuple, Any] = {}
+#: what plans compute on the plan's grid alone (the probe, the rest ramp), by the grid's identity
+_GRID_MEMO: dict[tuple, Any] = {}
 
 
-def _rest_ramp(phase: NDArray[np.float64], tau: float) -> NDArray[np.float64]:
-    """``phi exp(-phi / tau)`` on ``phase``, remembered for a read-only grid (the plan's, shared)."""
-    def ramp() -> NDArray[np.float64]:
-        return phase * np.exp(-phase / tau)
-
+def _on_grid(memo: dict, phase: NDArray[np.float64], extra: Any, compute, *, objs: tuple = ()):
+    """``compute()``, an array that is a function of ``phase``, ``extra`` (hashable) and the objects
+    ``objs`` (by identity) alone, remembered for a read-only grid (the plan's, shared by every plan;
+    the value made read-only) and computed anew for any other."""
     if phase.flags.writeable:
-        return ramp()
-    return recall_by_identity(_RAMP_MEMO, (phase,), tau, ramp, 8)
+        return compute()
+
+    def frozen():
+        value = compute()
+        value.flags.writeable = False  # (shared by every plan that asks again)
+        return value
+
+    return recall_by_identity(memo, (phase, *objs), extra, frozen, 8)
 
 
 #: the phase grid best plans on (read-only: plans, the tracking-error memory and the tracker share it)
@@ -678,15 +684,11 @@ class Best:
 
         def sampled() -> NDArray[np.float64]:
             grid, table = self._prior_samples(prior, task.iteration_s)
-            x = np.stack([np.interp(phase, grid, table[:, d]) for d in range(table.shape[1])], axis=1)
-            x.flags.writeable = False  # (shared by every plan that asks again)
-            return x
+            return np.stack([np.interp(phase, grid, table[:, d]) for d in range(table.shape[1])], axis=1)
 
-        if phase.flags.writeable:
-            return sampled()
-        # on a read-only grid (the plan's) the demonstration prior is the same every iteration
-        return recall_by_identity(self.__dict__.setdefault("_prior_on_memo", {}), (prior, phase), task.iteration_s,
-                                  sampled, 8)
+        # the demonstration prior on the plan's grid is the same every iteration: remembered by the
+        # prior's identity too (keeping it, as _prior_samples does)
+        return _on_grid(self.__dict__.setdefault("_prior_on_memo", {}), phase, task.iteration_s, sampled, objs=(prior,))
 
     def _prior_samples(self, prior: dict[str, Any], iteration_s: float):
         # the prior object stays the same through a session: remember it by identity (keeping a
@@ -1103,12 +1105,14 @@ class Best:
         if ident:
             # a small known perturbation the phase basis cannot express, so that iteration 1 alone
             # identifies K (without it x - p lies in the basis' span and K is not identifiable)
-            x = x + _probe(phase, task.dims, state["n_basis"], state.get("probe_m", 0.0))
+            probe = (task.dims, state["n_basis"], state.get("probe_m", 0.0))
+            x = x + _on_grid(_GRID_MEMO, phase, ("probe", *probe), lambda: _probe(phase, *probe))
         if not ident and task.prescription.active:
             # x_r = x_h^ - K^-1 f_d(x_r)   (Eq. (17)); read on the task's nominal path, f_d does not
             # depend on x_r and one step solves it, otherwise a fixed-point iteration
             if task.nominal_position is not None:
-                x = xh - task.desired_force(t, x, x, True) @ Kinv.T  # (x_r, v_r are not read)
+                f = task.desired_force(t, x, x, True)  # (x_r, v_r are not read)
+                x = xh - (f * Kinv if task.dims == 1 else f @ Kinv.T)  # (a 1 x 1 product is the same)
             else:
                 for _ in range(4):
                     v = np.gradient(x, t, axis=0)

@@ -8,6 +8,7 @@ in threads of one process, so eviction must not fail when another thread evicted
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable
 from typing import Any
 
@@ -56,9 +57,10 @@ def recall_by_identity(memo: dict, objs: tuple, extra: Any, compute: Callable[[]
     """``compute()`` remembered for these very objects (not equal ones): the entry keeps them alive,
     so their ids cannot be reused by others while it stands. ``keep=False`` computes without
     remembering (an object that is rebuilt every time, such as a list read back from JSON)."""
-    key = (tuple(id(o) for o in objs), extra)
+    key = (tuple(map(id, objs)), extra)
     hit = memo.get(key)
-    if hit is not None and all(a is b for a, b in zip(hit[0], objs, strict=True)):
+    # (the key holds one id per object, so a hit keeps as many objects as were asked for)
+    if hit is not None and all(map(operator.is_, hit[0], objs)):
         return hit[1]
     value = compute()
     if keep:
