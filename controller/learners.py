@@ -582,7 +582,8 @@ def _leave_at_rest(phase: NDArray[np.float64], x: NDArray[np.float64], tau: floa
     return x - np.multiply.outer(_on_grid(_GRID_MEMO, phase, ("rest ramp", tau), lambda: phase * np.exp(-phase / tau)), s0)
 
 
-#: what plans compute on the plan's grid alone (the probe, the rest ramp), by the grid's identity
+#: what plans compute on the plan's grid alone (the probe, the rest ramp), by the grid's identity,
+#: and the eta search's first grid, by its bracket
 _GRID_MEMO: dict[tuple, Any] = {}
 
 
@@ -1037,7 +1038,8 @@ class Best:
                     grid = np.array([0.97, 1.0, 1.03]) * eta
             else:
                 lo, hi = max(0.2, 0.4 * eta), min(30.0, 2.5 * eta)
-                grid = np.geomspace(lo, hi, 41)
+                # (the same bracket every session that starts from the same eta0: geomspace is slow)
+                grid = recall(_GRID_MEMO, ("geomspace", lo, hi, 41), lambda: np.geomspace(lo, hi, 41), 8)
             if k is None:
                 cost = evaluate(np.append(grid, eta))[:-1]
                 k = int(np.argmin(cost))
