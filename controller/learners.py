@@ -579,12 +579,14 @@ def _leave_at_rest(phase: NDArray[np.float64], x: NDArray[np.float64], tau: floa
     s0 = (-3.0 * x[0] + 4.0 * x[1] - x[2]) / (2.0 * h)  # the initial slope [m per unit phase]
     if not np.any(s0):
         return x
-    return x - np.multiply.outer(_on_grid(_GRID_MEMO, phase, ("rest ramp", tau), lambda: phase * np.exp(-phase / tau)), s0)
+    ramp = _on_grid(_GRID_MEMO, phase, ("rest ramp", tau), lambda: phase * np.exp(-phase / tau))
+    return x - np.multiply.outer(ramp, s0)
 
 
-#: what plans compute on the plan's grid alone (the probe, the rest ramp), by the grid's identity,
-#: and the eta search's first grid, by its bracket
+#: what plans compute on the plan's grid alone (the probe, the rest ramp), by the grid's identity
 _GRID_MEMO: dict[tuple, Any] = {}
+#: the eta search's first grids, by their bracket
+_SEARCH_GRID_MEMO: dict[tuple, Any] = {}
 
 
 def _on_grid(memo: dict, phase: NDArray[np.float64], extra: Any, compute, *, objs: tuple = ()):
@@ -1039,7 +1041,7 @@ class Best:
             else:
                 lo, hi = max(0.2, 0.4 * eta), min(30.0, 2.5 * eta)
                 # (the same bracket every session that starts from the same eta0: geomspace is slow)
-                grid = recall(_GRID_MEMO, ("geomspace", lo, hi, 41), lambda: np.geomspace(lo, hi, 41), 8)
+                grid = recall(_SEARCH_GRID_MEMO, (lo, hi, 41), lambda: np.geomspace(lo, hi, 41), 8)
             if k is None:
                 cost = evaluate(np.append(grid, eta))[:-1]
                 k = int(np.argmin(cost))
