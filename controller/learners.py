@@ -34,7 +34,7 @@ from controller.errors import InputError, UnknownMethodError
 from controller.forces import Prescription
 from controller.hman import clamp_to_workspace
 from controller.memo import array_key, recall, recall_by_identity
-from controller.minjerk import minimum_jerk
+from controller.minjerk import minimum_jerk, minimum_jerk_position
 from controller.rls import RLSState, poly_features, poly_gradient, rls_init, rls_update
 
 __all__ = ["Task", "Measurement", "Plan", "Learner", "LEARNERS", "get_learner", "performance_index"]
@@ -469,11 +469,22 @@ def _bin_average(t: NDArray[np.float64], arrays: list[NDArray[np.float64]], n_bi
     edges = t[0] + np.arange(n_bins + 1) * ((t[-1] + 1e-12 - t[0]) / n_bins)  # (np.linspace, cheaper)
     # sample i is in bin k when edges[k] <= t_i < edges[k + 1]: bin k starts at the first t_i >= edges[k]
     bounds = np.searchsorted(t, edges, side="left")
-    counts = np.diff(bounds)
-    starts = bounds[:-1][counts > 0]
-    counts = counts[counts > 0].astype(float)
+    counts = bounds[1:] - bounds[:-1]  # (np.diff, without its set-up)
+    filled = counts > 0
+    starts = bounds[:-1][filled]
+    counts = counts[filled].astype(float)
     out = [np.add.reduceat(a, starts, axis=0) / counts[:, None] for a in arrays]
     return np.add.reduceat(t, starts) / counts, out, counts
+
+
+def _difference(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``a - b`` for (n, dims) arrays of one shape, a column at a time: the same values, but a view
+    whose rows are farther apart than its columns (the handle position, a slice of the simulated
+    state) would run numpy's inner loop over each row's one or two elements, ~4x slower."""
+    out = np.empty(a.shape)
+    for d in range(a.shape[1]):
+        np.subtract(a[:, d], b[:, d], out=out[:, d])
+    return out
 
 
 def _gauss_basis(phase: NDArray[np.float64], n: int) -> NDArray[np.float64]:
@@ -568,7 +579,29 @@ def _leave_at_rest(phase: NDArray[np.float64], x: NDArray[np.float64], tau: floa
     s0 = (-3.0 * x[0] + 4.0 * x[1] - x[2]) / (2.0 * h)  # the initial slope [m per unit phase]
     if not np.any(s0):
         return x
-    return x - np.multiply.outer(phase * np.exp(-phase / tau), s0)
+    ramp = _on_grid(_GRID_MEMO, phase, ("rest ramp", tau), lambda: phase * np.exp(-phase / tau))
+    return x - np.multiply.outer(ramp, s0)
+
+
+#: what plans compute on the plan's grid alone (the probe, the rest ramp), by the grid's identity
+_GRID_MEMO: dict[tuple, Any] = {}
+#: the eta search's first grids, by their bracket
+_SEARCH_GRID_MEMO: dict[tuple, Any] = {}
+
+
+def _on_grid(memo: dict, phase: NDArray[np.float64], extra: Any, compute, *, objs: tuple = ()):
+    """``compute()``, an array that is a function of ``phase``, ``extra`` (hashable) and the objects
+    ``objs`` (by identity) alone, remembered for a read-only grid (the plan's, shared by every plan;
+    the value made read-only) and computed anew for any other."""
+    if phase.flags.writeable:
+        return compute()
+
+    def frozen():
+        value = compute()
+        value.flags.writeable = False  # (shared by every plan that asks again)
+        return value
+
+    return recall_by_identity(memo, (phase, *objs), extra, frozen, 8)
 
 
 #: the phase grid best plans on (read-only: plans, the tracking-error memory and the tracker share it)
@@ -647,11 +680,18 @@ class Best:
     # -- the model ---------------------------------------------------------------------------
 
     def _prior(self, task: Task, state, phase: NDArray[np.float64], eta: float | None = None) -> NDArray[np.float64]:
-        t = phase * task.iteration_s
-        if state["prior"] is None:
-            return minimum_jerk(t, task.start, task.goal, state["eta"] if eta is None else eta)
-        grid, table = self._prior_samples(state["prior"], task.iteration_s)
-        return np.stack([np.interp(phase, grid, table[:, d]) for d in range(table.shape[1])], axis=1)
+        if state["prior"] is None:  # (the task's start and goal were checked when it was made)
+            return minimum_jerk_position(phase * task.iteration_s, np.asarray(task.start, dtype=float),
+                                         np.asarray(task.goal, dtype=float), state["eta"] if eta is None else eta)
+        prior = state["prior"]
+
+        def sampled() -> NDArray[np.float64]:
+            grid, table = self._prior_samples(prior, task.iteration_s)
+            return np.stack([np.interp(phase, grid, table[:, d]) for d in range(table.shape[1])], axis=1)
+
+        # the demonstration prior on the plan's grid is the same every iteration: remembered by the
+        # prior's identity too (keeping it, as _prior_samples does)
+        return _on_grid(self.__dict__.setdefault("_prior_on_memo", {}), phase, task.iteration_s, sampled, objs=(prior,))
 
     def _prior_samples(self, prior: dict[str, Any], iteration_s: float):
         # the prior object stays the same through a session: remember it by identity (keeping a
@@ -786,11 +826,16 @@ class Best:
             x0 = float(task.start[0])
             if "wxf" not in st:  # (the stacked bins' own sums, once per fit)
                 xt, f1, w = st["x"][:, 0] - x0, st["f"][:, 0], st["w"]
-                st["wxf"] = np.stack([w * xt, w * f1], axis=1)  # (n, 2)
-                st["xx"], st["xf"] = float(np.dot(w * xt, xt)), float(np.dot(w * xt, f1))
+                wx = w * xt
+                st["wxf"] = np.stack([wx, w * f1], axis=1)  # (n, 2)
+                st["xx"], st["xf"] = float(np.dot(wx, xt)), float(np.dot(wx, f1))
+                st["phase_max"] = float(st["phase"].max())
             L = float(task.goal[0]) - x0
-            tau = np.multiply.outer(task.iteration_s / e, st["phase"])  # (g, n), >= 0
-            np.minimum(tau, 1.0, out=tau)
+            c = task.iteration_s / e
+            tau = np.multiply.outer(c, st["phase"])  # (g, n), >= 0
+            # tau <= max(c) max(phase) (a rounded product is monotone): the clip only when that passes 1
+            if float(c.max()) * st["phase_max"] > 1.0:
+                np.minimum(tau, 1.0, out=tau)
             s = tau * 6.0  # s = ((6 tau - 15) tau + 10) tau^3  (ilc Eq. (39)), in place
             s -= 15.0
             s *= tau
@@ -813,7 +858,9 @@ class Best:
     def _closed_1d(state, st: dict[str, Any], S1: NDArray[np.float64], T1: NDArray[np.float64]):
         """The 1-D stiffness from ``S = sum w d^2`` and ``T = sum w d f`` per candidate, with the weak
         prior ``k ~= K0``: (K (g, 1, 1), zeta (g, 0), residual (g,))."""
-        lam1 = state["prior_weight"] * float(st["w"].sum())
+        if "w_sum" not in st:  # (once per fit)
+            st["w_sum"] = float(st["w"].sum())
+        lam1 = state["prior_weight"] * st["w_sum"]
         k = (lam1 * state["K0"] - T1) / (S1 + lam1 + 1e-9)
         resid1 = st["fWf"] + 2 * k * T1 + k * k * S1 + lam1 * (k - state["K0"]) ** 2
         return k[:, None, None], np.zeros((k.shape[0], 0)), resid1
@@ -910,13 +957,14 @@ class Best:
     @staticmethod
     def _vertex(x: NDArray[np.float64], c: NDArray[np.float64]) -> float | None:
         """The vertex of the parabola through three points (any spacing); None unless convex."""
-        if not (x[0] < x[1] < x[2]):
+        (x0, x1, x2), (c0, c1, c2) = x.tolist(), c.tolist()  # (Python floats: the same arithmetic, cheaper)
+        if not (x0 < x1 < x2):
             return None
-        d1, d2 = (c[1] - c[0]) / (x[1] - x[0]), (c[2] - c[1]) / (x[2] - x[1])
-        curv = (d2 - d1) / (x[2] - x[0])
+        d1, d2 = (c1 - c0) / (x1 - x0), (c2 - c1) / (x2 - x1)
+        curv = (d2 - d1) / (x2 - x0)
         if not curv > 0:
             return None
-        return float(0.5 * (x[0] + x[1]) - d1 / (2 * curv))
+        return 0.5 * (x0 + x1) - d1 / (2 * curv)
 
     def _refine(self, evaluate, lo: float, hi: float, pts: NDArray[np.float64], cost: NDArray[np.float64],
                 xatol: float = 1e-5) -> None:
@@ -951,8 +999,8 @@ class Best:
 
         def evaluate(etas: NDArray[np.float64]) -> NDArray[np.float64]:
             K, zeta, cost = self._solve_batch(task, state, etas, stacked)
-            for i, e in enumerate(etas):
-                tried[float(e)] = (float(cost[i]), K[i], zeta[i])
+            for e, c, k_e, z_e in zip(etas.tolist(), cost.tolist(), K, zeta, strict=True):
+                tried[e] = (c, k_e, z_e)
             return cost
 
         if state["prior"] is not None and state["data"]:
@@ -992,7 +1040,8 @@ class Best:
                     grid = np.array([0.97, 1.0, 1.03]) * eta
             else:
                 lo, hi = max(0.2, 0.4 * eta), min(30.0, 2.5 * eta)
-                grid = np.geomspace(lo, hi, 41)
+                # (the same bracket every session that starts from the same eta0: geomspace is slow)
+                grid = recall(_SEARCH_GRID_MEMO, (lo, hi, 41), lambda: np.geomspace(lo, hi, 41), 8)
             if k is None:
                 cost = evaluate(np.append(grid, eta))[:-1]
                 k = int(np.argmin(cost))
@@ -1055,17 +1104,19 @@ class Best:
         xh = self.intended(task, state, phase)
         ident = self._identifying(state)
         K = np.asarray(state["K"]) if state["K"] is not None else np.eye(task.dims) * state["K0"]
-        Kinv = np.linalg.inv(K)
+        Kinv = 1.0 / K if task.dims == 1 else np.linalg.inv(K)  # (a 1 x 1 inverse is 1 / k, exactly)
         x = xh.copy()
         if ident:
             # a small known perturbation the phase basis cannot express, so that iteration 1 alone
             # identifies K (without it x - p lies in the basis' span and K is not identifiable)
-            x = x + _probe(phase, task.dims, state["n_basis"], state.get("probe_m", 0.0))
+            probe = (task.dims, state["n_basis"], state.get("probe_m", 0.0))
+            x = x + _on_grid(_GRID_MEMO, phase, ("probe", *probe), lambda: _probe(phase, *probe))
         if not ident and task.prescription.active:
             # x_r = x_h^ - K^-1 f_d(x_r)   (Eq. (17)); read on the task's nominal path, f_d does not
             # depend on x_r and one step solves it, otherwise a fixed-point iteration
             if task.nominal_position is not None:
-                x = xh - task.desired_force(t, x, x, True) @ Kinv.T  # (x_r, v_r are not read)
+                f = task.desired_force(t, x, x, True)  # (x_r, v_r are not read)
+                x = xh - (f * Kinv if task.dims == 1 else f @ Kinv.T)  # (a 1 x 1 product is the same)
             else:
                 for _ in range(4):
                     v = np.gradient(x, t, axis=0)
@@ -1078,7 +1129,7 @@ class Best:
         # every iteration (a 1-D constant law, f_d(0) != 0, walked the reference's start off to the
         # plate's edge). Here x_h^ already starts at x0, and with f_d(0) = 0 this is a no-op.
         target = clamp_to_workspace(x)
-        held = np.any(target != x, axis=1)  # where the prescription would take the target off the plate
+        moved = target != x  # where the prescription would take the target off the plate
         x = target
         d0 = self._x0(task, state) - x[0]
         if d0.any():
@@ -1100,8 +1151,8 @@ class Best:
         x = _leave_at_rest(phase, x, START_RAMP_S / task.iteration_s)
         plan = {"kind": "samples", "phase": phase, "x": x, "duration_s": task.iteration_s,
                 "tracking": tracking, "x_h": xh, "stiffness": K.tolist(), "prescribed": not ident}
-        if held.any():
-            plan["held"] = held  # (the session reports the time: reference_clamped_s)
+        if moved.any():  # (per sample only when any: the flat test is the cheap one)
+            plan["held"] = moved.any(axis=1)  # (the session reports the time: reference_clamped_s)
         return Plan(plan, not ident, "identification" if ident else "learning", params)
 
     def update(self, task: Task, state: dict[str, Any], meas: Measurement) -> dict[str, Any]:
@@ -1109,7 +1160,7 @@ class Best:
         T = meas.duration_s
         phase = meas.t / T if T > 0 else meas.t
         n_bins = min(state["n_bins"], meas.t.shape[0])
-        ph, (x, f, e), w = _bin_average(phase, [meas.x, meas.f_h, meas.x - meas.x_r], n_bins)
+        ph, (x, f, e), w = _bin_average(phase, [meas.x, meas.f_h, _difference(meas.x, meas.x_r)], n_bins)
         # arrays in memory; the saved state is JSON (SessionRun.learner_state)
         x0 = np.asarray(meas.x[0], dtype=float)  # where the handle started (at rest: where the hand meant to be)
         entry = {"phase": ph, "x": x, "f": f, "w": w / w.sum(), "x0": x0}
