@@ -15,7 +15,10 @@ Prints, with no assertions (the targets of issue 2 beside each figure):
     same number of weights, in the same process: both times, the ratio (target >= 20x) and both
     reproduction errors (RMS distance of the 1 kHz rollout from the demonstrated path; ours must
     be no worse). Once with the demonstration at 100 Hz (as ``record_demonstrations`` records it)
-    and once at 1 kHz.
+    and once at 1 kHz. Ours runs cold: every cache it keeps between calls (the basis on a grid,
+    the smoothing matrices, the discretised system) is emptied before each run, as for a new
+    demonstration; the warm time (a second fit on the same grids, as a session's iterations
+    are) is printed beside.
 (c) one learner update (``Learner.update``) per method, after the first and after the last
     iteration of a session (target <= 1 ms); the plan time is printed beside it.
 
@@ -117,20 +120,33 @@ def dmp_against_movement_primitives(repeats: int = 5, n_basis: int = 30) -> list
             model = ours.fit(t_demo, x_demo, n_basis=n_basis, alpha=25.0, beta=6.25, c=c, tau=10.0)
             return ours.rollout(model, t_out)
 
+
         def run_mp(t_demo=t_demo, x_demo=x_demo):
             dmp = DMP(n_dims=2, execution_time=10.0, dt=1e-3, n_weights_per_dim=n_basis, int_dt=1e-3)
             dmp.imitate(t_demo, x_demo)
             return dmp.open_loop()[1]
 
-        y_ours, y_mp = run_ours(), run_mp()  # warm-up, and the reproductions
-        t_o, t_m = [], []
+        _empty_caches()
+        y_ours, y_mp = run_ours(), run_mp()  # warm-up (of the interpreter), and the reproductions
+        t_o, t_w, t_m = [], [], []
         for _ in range(repeats):
+            _empty_caches()
             t_o.append(_median_time(run_ours, 1))
+            t_w.append(_median_time(run_ours, 1))
             t_m.append(_median_time(run_mp, 1))
         rows.append({"demo_rate_hz": rate, "n_basis": n_basis, "ours_s": statistics.median(t_o),
-                     "mp_s": statistics.median(t_m), "ratio": statistics.median(t_m) / statistics.median(t_o),
+                     "ours_warm_s": statistics.median(t_w), "mp_s": statistics.median(t_m),
+                     "ratio": statistics.median(t_m) / statistics.median(t_o),
                      "ours_error_m": _rms(y_ours, x_true), "mp_error_m": _rms(y_mp, x_true)})
     return rows
+
+
+def _empty_caches() -> None:
+    """Forget what :mod:`controller.dmp` and the modules it calls remember between calls."""
+    from controller import dmp, lti, smoothing
+
+    for cached in (dmp._forcing_basis_uniform, smoothing._matrices, smoothing._projection, lti.cached_foh, lti._tf_key):
+        cached.cache_clear()
 
 
 def update_times(repeats: int = 21) -> list[dict[str, Any]]:
@@ -189,9 +205,11 @@ def main() -> int:
     if not rows:
         print("  movement_primitives is not installed (pip install movement-primitives)")
     for r in rows:
-        print(f"  demo at {r['demo_rate_hz']:5.0f} Hz, {r['n_basis']} weights/dim: ours {r['ours_s'] * 1e3:8.2f} ms, "
-              f"movement_primitives {r['mp_s'] * 1e3:8.2f} ms, ratio {r['ratio']:6.1f}x; reproduction RMS error "
-              f"ours {r['ours_error_m'] * 1e3:.4f} mm, movement_primitives {r['mp_error_m'] * 1e3:.4f} mm")
+        flag = "" if r["ratio"] >= 20 and r["ours_error_m"] <= r["mp_error_m"] else "  < target"
+        print(f"  demo at {r['demo_rate_hz']:5.0f} Hz, {r['n_basis']} weights/dim: ours {r['ours_s'] * 1e3:7.2f} ms cold "
+              f"({r['ours_warm_s'] * 1e3:.2f} warm), movement_primitives {r['mp_s'] * 1e3:7.2f} ms, ratio "
+              f"{r['ratio']:5.1f}x; reproduction RMS error ours {r['ours_error_m'] * 1e3:.4f} mm, "
+              f"movement_primitives {r['mp_error_m'] * 1e3:.4f} mm{flag}")
     print("(c) learner update [ms] after the first / the last iteration (target <= 1 ms); plan [ms] beside")
     print(f"  {'session':34s} {'method':16s} {'update 1st':>10s} {'update last':>11s} {'plan 1st':>9s} {'plan last':>9s}")
     for r in update_times():

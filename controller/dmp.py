@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from controller.errors import InputError, ShapeError
 from controller.lti import discretize, propagate, propagate_zero_state
-from controller.smoothing import savgol
+from controller.smoothing import savgol_derivatives
 from controller.validation import as_positions, as_time, number
 
 __all__ = ["DMPModel", "fit", "rollout", "rollout_states", "rollout_matrix", "basis", "forcing_basis"]
@@ -133,8 +133,15 @@ def _forcing_basis_uniform(n: int, dt: float, n_basis: int, c: float, tau: float
 def _forcing_basis(t: NDArray[np.float64], n_basis: int, c: float, tau: float) -> NDArray[np.float64]:
     s = np.exp(-c * t / tau)  # tau s' = -c s, s(0) = 1
     mu, b = basis(n_basis, c)
-    psi = np.exp(-0.5 * b * (s[:, None] - mu) ** 2)  # (14)
-    return psi / np.maximum(psi.sum(axis=1, keepdims=True), 1e-300) * s[:, None]
+    # psi = exp(-b (s - mu)^2 / 2)  (14), normalised and times s; in place: on a 1 kHz grid each
+    # temporary is megabytes of fresh pages
+    psi = s[:, None] - mu
+    psi *= psi
+    psi *= -0.5 * b
+    np.exp(psi, out=psi)
+    psi /= np.maximum(psi.sum(axis=1, keepdims=True), 1e-300)
+    psi *= s[:, None]
+    return psi
 
 
 def _check_params(alpha: float, beta: float, c: float, tau: float) -> None:
@@ -156,9 +163,7 @@ def _smooth_derivatives(t: NDArray[np.float64], x: NDArray[np.float64]):
     if window > n:
         window = n if n % 2 == 1 else n - 1
     order = min(3, window - 1)
-    xs = savgol(x, window, order)
-    v = savgol(x, window, order, 1, dt)
-    a = savgol(x, window, order, 2, dt)
+    xs, v, a = savgol_derivatives(x, window, order, (0, 1, 2), dt)
     return xs, v, a
 
 
@@ -222,11 +227,16 @@ def fit(
         targets.append(target)
     dims = xs[0].shape[1]
     weights = np.empty((dims, n_basis))
+    # min || Psi_target - Psi ||^2  (15), lightly regularised: per axis d the design stacks each
+    # demonstration's F scaled by its span, so its normal equations are sums over the
+    # demonstrations of span^2 F^T F (one Gram matrix per demonstration, shared by the axes) and
+    # span F^T target
+    grams = [F.T @ F for F, _ in rows]
+    moments = [F.T @ tg for (F, _), tg in zip(rows, targets, strict=True)]  # (n_basis, dims) each
     for d in range(dims):
-        A = np.concatenate([F * sc[d] for F, sc in rows])
-        y = np.concatenate([tg[:, d] for tg in targets])
-        # min || Psi_target - Psi ||^2  (15), lightly regularised
-        weights[d] = np.linalg.solve(A.T @ A + ridge * np.eye(n_basis) * max(1.0, np.trace(A.T @ A) / n_basis), A.T @ y)
+        AtA = sum(sc[d] ** 2 * G for G, (_, sc) in zip(grams, rows, strict=True))
+        Aty = sum(sc[d] * m[:, d] for m, (_, sc) in zip(moments, rows, strict=True))
+        weights[d] = np.linalg.solve(AtA + ridge * np.eye(n_basis) * max(1.0, np.trace(AtA) / n_basis), Aty)
     z0 = np.mean([x[0] for x in xs], axis=0)
     goal = np.mean([x[-1] for x in xs], axis=0)
     return DMPModel(weights, z0, goal, float(alpha), float(beta), float(c), float(tau))

@@ -27,7 +27,7 @@ from controller import dmp as dmp_mod
 from controller.errors import NumericalError
 from controller.memo import array_key, recall, recall_by_identity
 from controller.minjerk import minimum_jerk_derivatives
-from controller.smoothing import savgol
+from controller.smoothing import savgol_derivatives
 
 __all__ = ["evaluate", "samples_plan", "plan_key", "is_uniform"]
 
@@ -51,8 +51,7 @@ def _smooth_derivatives(t: NDArray[np.float64], x: NDArray[np.float64]):
     window = max(5, int(round(0.025 / dt)) | 1)
     if window >= t.shape[0]:
         return _derivatives(t, x)
-    v = savgol(x, window, 3, 1, dt)
-    a = savgol(x, window, 3, 2, dt)
+    v, a = savgol_derivatives(x, window, 3, (1, 2), dt)
     return v, a
 
 

@@ -4,8 +4,12 @@
 column and edge), which costs milliseconds on a demonstration or a reference table. The fit is
 linear in the samples, so each edge is a fixed ``(h, window)`` matrix; here the interior kernel
 and both edge matrices are computed once per ``(window, order, deriv, delta)`` and applied with
-``scipy.ndimage.correlate1d`` and two small products. The result equals
+a correlation and two small products. The result equals
 ``savgol_filter(x, window, order, deriv, delta, axis=0, mode="interp")`` to rounding (tested).
+
+The interior correlation is direct (``scipy.ndimage.correlate1d``) for a short window and by
+FFT for a long one (a 1 kHz demonstration's 301-sample window: ~10x faster), where
+:func:`savgol_derivatives` also shares one transform of ``x`` among several derivatives.
 """
 
 from __future__ import annotations
@@ -14,10 +18,22 @@ import functools
 import math
 
 import numpy as np
+import scipy.fft
 import scipy.ndimage
 from numpy.typing import NDArray
 
-__all__ = ["savgol"]
+__all__ = ["savgol", "savgol_derivatives"]
+
+#: windows at least this long are correlated by FFT (below it the direct sum is as fast)
+FFT_WINDOW = 64
+
+
+@functools.lru_cache(maxsize=16)
+def _projection(window: int, order: int) -> NDArray[np.float64]:
+    """The polynomial coefficients (in sample offsets) of the least-squares fit to one window, as
+    a map of its samples (order + 1, window); the same for every derivative."""
+    h = window // 2
+    return np.linalg.pinv(np.vander(np.arange(-h, h + 1, dtype=float), order + 1, increasing=True))
 
 
 @functools.lru_cache(maxsize=64)
@@ -25,8 +41,7 @@ def _matrices(window: int, order: int, deriv: int, delta: float):
     """(interior correlation kernel (window,), left edge (h, window), right edge (h, window))."""
     h = window // 2
     offsets = np.arange(-h, h + 1, dtype=float)
-    # polynomial coefficients (in sample offsets) of the least-squares fit to one window
-    proj = np.linalg.pinv(np.vander(offsets, order + 1, increasing=True))  # (order+1, window)
+    proj = _projection(window, order)
 
     def evaluate(s: NDArray[np.float64]) -> NDArray[np.float64]:
         # the deriv-th derivative of sum_k c_k s^k, in units of delta
@@ -44,14 +59,33 @@ def savgol(x: NDArray[np.float64], window: int, order: int, deriv: int = 0, delt
 
     ``window`` is odd, ``order < window <= n``; ``delta`` is the sample spacing.
     """
+    return savgol_derivatives(x, window, order, (deriv,), delta)[0]
+
+
+def savgol_derivatives(
+    x: NDArray[np.float64], window: int, order: int, derivs: tuple[int, ...] = (0, 1, 2), delta: float = 1.0
+) -> list[NDArray[np.float64]]:
+    """:func:`savgol` of ``x`` for each derivative order in ``derivs`` (one FFT of ``x`` for all
+    of them when the window is long)."""
     x = np.asarray(x, dtype=float)
     n = x.shape[0]
     if window % 2 != 1 or not order < window <= n:
         raise ValueError(f"savgol needs an odd window in ({order}, {n}], got {window}")
-    kernel, left, right = _matrices(int(window), int(order), int(deriv), float(delta))
-    out = scipy.ndimage.correlate1d(x, kernel, axis=0, mode="constant")
     h = window // 2
     flat = x.reshape(n, -1)
-    out.reshape(n, -1)[:h] = left @ flat[:window]
-    out.reshape(n, -1)[n - h :] = right @ flat[n - window :]
-    return out
+    mats = [_matrices(int(window), int(order), int(deriv), float(delta)) for deriv in derivs]
+    if window >= FFT_WINDOW:
+        # correlation with the kernel = convolution with it reversed; the full convolution's
+        # samples h .. h + n - 1 are correlate1d's (zeros outside x: mode "constant")
+        size = scipy.fft.next_fast_len(n + window - 1, real=True)
+        spectrum = scipy.fft.rfft(flat, size, axis=0)
+        interiors = [scipy.fft.irfft(spectrum * scipy.fft.rfft(kernel[::-1], size)[:, None], size, axis=0)[h : h + n]
+                     for kernel, _, _ in mats]
+    else:
+        interiors = [scipy.ndimage.correlate1d(flat, kernel, axis=0, mode="constant") for kernel, _, _ in mats]
+    outs = []
+    for out, (_, left, right) in zip(interiors, mats, strict=True):
+        out[:h] = left @ flat[:window]
+        out[n - h :] = right @ flat[n - window :]
+        outs.append(out.reshape(x.shape))
+    return outs

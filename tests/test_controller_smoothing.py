@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from controller.smoothing import savgol
+from controller.smoothing import FFT_WINDOW, savgol, savgol_derivatives
 
 
 @pytest.mark.parametrize(
@@ -17,6 +17,9 @@ from controller.smoothing import savgol
         (31, 31, 3, 0, 0.01, (2,)),  # one window covers the whole demonstration
         (100, 7, 2, 1, 0.1, ()),  # 1-D input
         (50, 5, 4, 2, 1.0, (3,)),  # the highest order a 5-sample window allows
+        (10001, 301, 3, 0, 1e-3, (2,)),  # a 10 s demonstration at 1 kHz (a long window: by FFT)
+        (10001, 301, 3, 2, 1e-3, (2,)),
+        (2000, 65, 3, 1, 1e-3, ()),
     ],
 )
 def test_savgol_equals_scipy_interp_mode(n, window, order, deriv, delta, shape) -> None:
@@ -119,3 +122,11 @@ def test_a_plan_still_moving_at_its_end_is_not_bent_flat() -> None:
     assert float(np.abs(inp.a_r[-20:]).max()) < 10.0
     res = simulate_iteration(session.scenario.robot, inp, prep.x0)
     assert float(np.abs(res.command[-20:]).max()) < 100.0
+
+
+def test_several_derivatives_share_one_transform_and_equal_each_alone() -> None:
+    x = np.random.default_rng(3).normal(size=(5001, 2)).cumsum(axis=0)
+    for window in (FFT_WINDOW - 1, FFT_WINDOW + 1, 201):
+        together = savgol_derivatives(x, window, 3, (0, 1, 2), 1e-3)
+        for deriv, got in enumerate(together):
+            np.testing.assert_array_equal(got, savgol(x, window, 3, deriv, 1e-3))
