@@ -6,9 +6,10 @@ Prints, with no assertions (the targets of issue 2 beside each figure):
     (target >= 1000x). A session is what :func:`controller.reproduce.run_session` runs: learner
     init (the DMP fit of the demonstrations), every iteration's plan, simulation and update. The
     figure is the best of five runs (what the code can do; a shared machine's other jobs only
-    slow it), the median beside it; and, as a reference run in the same process, each session's
-    wall time over ``fixed-impedance``'s on the same scenario (the simulated robot and patient
-    alone: what every method pays).
+    slow it), the median and the first run beside it (later runs find what the process
+    remembers of grids and systems, as a study's sessions do); and, as a reference run in the
+    same process, each session's wall time over ``fixed-impedance``'s on the same scenario (the
+    simulated robot and patient alone: what every method pays).
 (b) DMP fit + 10 s rollout at 1 kHz, ours (:mod:`controller.dmp`) against the ``movement-primitives``
     package (``movement_primitives.dmp.DMP``: ``imitate`` then ``open_loop``, its default
     integrator) on the same demonstration, same gains (alpha 25, beta 6.25, phase down to 1 %),
@@ -83,7 +84,8 @@ def session_speed(repeats: int = 5) -> list[dict[str, Any]]:
             walls.append(time.perf_counter() - t0)
             sim = summary["simulated_s"]
         rows.append({"session": label, "method": method, "iterations": sc["iterations"], "simulated_s": sim,
-                     "wall_s": min(walls), "speed": sim / min(walls), "speed_median": sim / statistics.median(walls)})
+                     "wall_s": min(walls), "speed": sim / min(walls), "speed_median": sim / statistics.median(walls),
+                     "speed_first": sim / walls[0]})
     fixed = {r["session"]: r["wall_s"] for r in rows if r["method"] == "fixed-impedance"}
     for r in rows:
         r["vs_fixed"] = r["wall_s"] / fixed[r["session"]] if r["session"] in fixed else None
@@ -192,14 +194,15 @@ def main() -> int:
     threads = {k: os.environ[k] for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS") if k in os.environ}
     print(f"cores {os.cpu_count()}, BLAS threads {threads or 'default'} (on a shared machine, OPENBLAS_NUM_THREADS=1 "
           "is faster)")
-    print("(a) whole session at 1 kHz: simulated s per wall s, best of 5 (target >= 1000x), the median beside;")
-    print("    'vs fixed': wall time over fixed-impedance's on the same scenario (the simulation alone)")
+    print("(a) whole session at 1 kHz: simulated s per wall s, best of 5 (target >= 1000x), the median and the")
+    print("    first run beside; 'vs fixed': wall time over fixed-impedance's on the same scenario (the simulation alone)")
     print(f"  {'session':34s} {'method':16s} {'iters':>5s} {'sim s':>7s} {'wall s':>8s} {'speed':>9s} "
-          f"{'median':>9s} {'vs fixed':>8s}")
+          f"{'median':>9s} {'1st run':>9s} {'vs fixed':>8s}")
     for r in session_speed():
         flag = "" if r["speed"] >= 1000 else "  < target"
         print(f"  {r['session']:34s} {r['method']:16s} {r['iterations']:5d} {r['simulated_s']:7.1f} "
-              f"{r['wall_s']:8.4f} {r['speed']:8.0f}x {r['speed_median']:8.0f}x {r['vs_fixed']:7.2f}x{flag}")
+              f"{r['wall_s']:8.4f} {r['speed']:8.0f}x {r['speed_median']:8.0f}x {r['speed_first']:8.0f}x "
+              f"{r['vs_fixed']:7.2f}x{flag}")
     print("(b) DMP fit + 10 s rollout at 1 kHz, 2-D, ours vs movement_primitives (target >= 20x, error no worse)")
     rows = dmp_against_movement_primitives()
     if not rows:
