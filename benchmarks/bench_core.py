@@ -9,7 +9,9 @@ Prints, with no assertions (the targets of issue 2 beside each figure):
     slow it), the median and the first run beside it (later runs find what the process
     remembers of grids and systems, as a study's sessions do); and, as a reference run in the
     same process, each session's wall time over ``fixed-impedance``'s on the same scenario (the
-    simulated robot and patient alone: what every method pays).
+    simulated robot and patient alone: what every method pays). The target is for the papers'
+    scenarios; the rows with a changing tempo (``best``'s phase tracker, a loop of 100 updates per
+    simulated second in Python) are shown beside them against the same 1000x, without a target.
 (b) DMP fit + 10 s rollout at 1 kHz, ours (:mod:`controller.dmp`) against the ``movement-primitives``
     package (``movement_primitives.dmp.DMP``: ``imitate`` then ``open_loop``, its default
     integrator) on the same demonstration, same gains (alpha 25, beta 6.25, phase down to 1 %),
@@ -199,7 +201,8 @@ def main() -> int:
     print(f"  {'session':34s} {'method':16s} {'iters':>5s} {'sim s':>7s} {'wall s':>8s} {'speed':>9s} "
           f"{'median':>9s} {'1st run':>9s} {'vs fixed':>8s}")
     for r in session_speed():
-        flag = "" if r["speed"] >= 1000 else "  < target"
+        tempo = "tempo" in r["session"]  # (beyond the papers' scenarios: no target)
+        flag = "" if r["speed"] >= 1000 else ("  below 1000x (no target)" if tempo else "  < target")
         print(f"  {r['session']:34s} {r['method']:16s} {r['iterations']:5d} {r['simulated_s']:7.1f} "
               f"{r['wall_s']:8.4f} {r['speed']:8.0f}x {r['speed_median']:8.0f}x {r['speed_first']:8.0f}x "
               f"{r['vs_fixed']:7.2f}x{flag}")
