@@ -304,52 +304,62 @@ def tracked_reference(
         omega += ki * delta * tau_l
         omega = w_lo if omega < w_lo else w_hi if omega > w_hi else omega
 
-    if sp_sent:  # the setpoint blocks' ticks, all at once: the full blocks together, any other alone
+    if sp_sent:  # the setpoint blocks' ticks, all at once
         blocks = np.array(sp_b)
-        sent = np.array(sp_sent).reshape(-1, 5, d)  # x, x', x'', f0, f1 per block
-        om, ph0 = np.array(sp_omega), np.array(sp_phi)
-        k0_, length_ = k0s[blocks], k1s[blocks] - k0s[blocks]
-        full = length_ == cfg.block
-
-        def fill(sel: NDArray[np.intp], offsets: NDArray[np.intp]) -> None:
-            """Ticks ``k0 + offsets`` of the setpoint blocks ``sel`` (one length among them).
-            Computed as (tick in block, block and axis): numpy's loops then run along the blocks,
-            not along the one or two axes."""
-            n_sel, n_off = sel.shape[0], offsets.shape[0]
-            tau = (offsets * dt)[:, None]
-            w = om[sel][:, None]
-            x, f0 = sent[sel, 0].reshape(1, -1), sent[sel, 3].reshape(1, -1)
-            df = (sent[sel, 4] - sent[sel, 3]).reshape(1, -1)
-            v, a = (sent[sel, 1] * w).reshape(1, -1), (sent[sel, 2] * (w * w)).reshape(1, -1)
-            span = np.repeat(length_[sel] * dt, d).reshape(1, -1)
-            values = (x + tau * (v + 0.5 * tau * a), v + tau * a, np.broadcast_to(a, (n_off, n_sel * d)),
-                      f0 + df * (tau / span))
-            phases = (ph0[sel][None, :] + tau * om[sel][None, :]).T
-            first_tick = int(k0_[sel[0]] + offsets[0])
-            if np.array_equal(k0_[sel] + offsets[0], first_tick + n_off * np.arange(n_sel)):
-                # consecutive blocks: one run of ticks
-                run = slice(first_tick, first_tick + n_sel * n_off)
-                for out, val in zip((x_r, v_r, a_r, f_d), values, strict=True):
-                    out[run].reshape(n_sel, n_off, d)[...] = val.reshape(n_off, n_sel, d).transpose(1, 0, 2)
-                phi_all[run] = phases.ravel()
-            else:
-                ticks = k0_[sel][:, None] + offsets[None, :]
-                for out, val in zip((x_r, v_r, a_r, f_d), values, strict=True):
-                    out[ticks] = val.reshape(n_off, n_sel, d).transpose(1, 0, 2)
-                phi_all[ticks] = phases
-
-        if full.any():
-            fill(np.flatnonzero(full), np.arange(1, cfg.block + 1))
-        for i in np.flatnonzero(~full).tolist():
-            fill(np.array([i]), np.arange(1, int(length_[i]) + 1))
+        _fill_setpoint_ticks((x_r, v_r, a_r, f_d), phi_all, k0s[blocks], k1s[blocks] - k0s[blocks],
+                             np.array(sp_sent).reshape(-1, 5, d), np.array(sp_phi), np.array(sp_omega), cfg.block, dt)
         if blocks[0] == 0:  # the first tick: the first setpoint itself
-            w0 = om[0]
-            x_r[0], v_r[0], a_r[0], f_d[0] = sent[0, 0], sent[0, 1] * w0, sent[0, 2] * (w0 * w0), sent[0, 3]
-            phi_all[0] = ph0[0]
+            x, dx, ddx, f0, _ = np.array(sp_sent[: 5 * d]).reshape(5, d)
+            w0 = sp_omega[0]
+            x_r[0], v_r[0], a_r[0], f_d[0], phi_all[0] = x, dx * w0, ddx * (w0 * w0), f0, sp_phi[0]
     return x_r, v_r, a_r, f_d, phi_all
 
 
 _MAPS: dict = {}
+
+
+def _fill_setpoint_ticks(
+    outs: tuple[NDArray[np.float64], ...], phi_all: NDArray[np.float64], k0: NDArray[np.intp], length: NDArray[np.intp],
+    sent: NDArray[np.float64], ph0: NDArray[np.float64], omega: NDArray[np.float64], block: int, dt: float,
+) -> None:
+    """Write the ticks ``k0 + 1 .. k0 + length`` of each setpoint block into ``outs = (x_r, v_r,
+    a_r, f_d)`` and ``phi_all``: the constant-acceleration motion from what the block sent
+    (``sent`` (n_blocks, 5, d): x, x', x'' — times the block's rate ``omega`` once and twice —
+    and the law at its two ends, linear in between) and the phase ``ph0 + omega tau``.
+
+    The full blocks are computed together, laid out as (tick in block, block and axis) so that
+    numpy's loops run along the blocks, not along the one or two axes; any other block alone."""
+    d = sent.shape[2]
+    full = length == block
+
+    def fill(sel: NDArray[np.intp], offsets: NDArray[np.intp]) -> None:
+        n_sel, n_off = sel.shape[0], offsets.shape[0]
+        tau = (offsets * dt)[:, None]
+        w = omega[sel][:, None]
+        x, f0 = sent[sel, 0].reshape(1, -1), sent[sel, 3].reshape(1, -1)
+        df = (sent[sel, 4] - sent[sel, 3]).reshape(1, -1)
+        v, a = (sent[sel, 1] * w).reshape(1, -1), (sent[sel, 2] * (w * w)).reshape(1, -1)
+        span = np.repeat(length[sel] * dt, d).reshape(1, -1)
+        values = (x + tau * (v + 0.5 * tau * a), v + tau * a, np.broadcast_to(a, (n_off, n_sel * d)),
+                  f0 + df * (tau / span))
+        phases = (ph0[sel][None, :] + tau * omega[sel][None, :]).T  # (block, tick in block)
+        first_tick = int(k0[sel[0]] + offsets[0])
+        ticks: slice | NDArray[np.intp]
+        rows: tuple[int, ...]
+        if np.array_equal(k0[sel] + offsets[0], first_tick + n_off * np.arange(n_sel)):
+            ticks = slice(first_tick, first_tick + n_sel * n_off)  # consecutive blocks: one run of ticks
+            rows = (n_sel * n_off, d)
+        else:
+            ticks = k0[sel][:, None] + offsets[None, :]
+            rows = (n_sel, n_off, d)
+        for out, val in zip(outs, values, strict=True):
+            out[ticks] = val.reshape(n_off, n_sel, d).transpose(1, 0, 2).reshape(rows)
+        phi_all[ticks] = phases.reshape(rows[:-1])
+
+    if full.any():
+        fill(np.flatnonzero(full), np.arange(1, block + 1))
+    for i in np.flatnonzero(~full).tolist():
+        fill(np.array([i]), np.arange(1, int(length[i]) + 1))
 
 
 def _setpoint_maps(sys, kd: float, cd: float, m: float, d: int, length: int, first: bool, steps):
