@@ -156,3 +156,18 @@ def test_setpoint_blocks_follow_the_table_read_at_each_ticks_phase() -> None:
         table = np.stack([np.interp(phi, phase_grid, x_ref[:, j]) for j in range(dims)], axis=1)
         assert float(np.max(np.abs(x_r - table))) < 2e-6
         assert float(np.max(np.abs(f_d - law(phi * T, None, None)))) < 5e-4
+
+
+def test_the_table_reader_clips_to_the_grid_and_interpolates_inside() -> None:
+    """A phase outside the grid reads the end row (the tracker's phase is clamped, a rounding
+    step past the end must not extrapolate); inside, linear interpolation, as np.interp."""
+    from controller.tracking import _row_reader
+
+    table = np.random.default_rng(7).normal(size=(101, 3))
+    for grid in (np.linspace(0.0, 1.0, 101), np.sort(np.random.default_rng(8).uniform(0.0, 1.0, 101))):
+        read = _row_reader(grid, table)
+        np.testing.assert_array_equal(read(grid[0] - 0.1), table[0])
+        np.testing.assert_allclose(read(grid[-1] + 0.1), table[-1], rtol=0, atol=1e-15)
+        for ph in (grid[0], 0.3, 0.5 * (grid[10] + grid[11]), grid[-1]):
+            want = [np.interp(ph, grid, table[:, j]) for j in range(3)]
+            np.testing.assert_allclose(read(ph), want, rtol=0, atol=1e-12)
