@@ -98,7 +98,7 @@ def _database(backend: str, tmp: Path) -> Iterator[str]:
 
     u = make_url(PG_URL)
     name = f"phri_bench_{uuid.uuid4().hex[:8]}"
-    admin = dict(
+    admin: dict[str, Any] = dict(
         host=u.host or "127.0.0.1",
         port=u.port or 5432,
         user=u.username or "postgres",
@@ -140,7 +140,7 @@ def _seed(url: str, data_dir: Path) -> None:
                 None,
                 UserCreate(username="bench", password=PASSWORD, role="therapist"),
             )
-            for code, body in (
+            bodies: tuple[tuple[str, dict[str, Any]], ...] = (
                 ("B-1D", {"dims": 1, "virtual_patient": {"stiffness_n_per_m": 100.0, "sensor_noise_n": 0.5}}),
                 (
                     "B-2D",
@@ -152,7 +152,8 @@ def _seed(url: str, data_dir: Path) -> None:
                         },
                     },
                 ),
-            ):
+            )
+            for code, body in bodies:
                 p = patients.create_patient(s, user, PatientCreate(code=code, **body))
                 prescriptions.create(
                     s,

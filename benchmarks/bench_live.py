@@ -54,6 +54,7 @@ PASSWORD = "bench-password-1234"
 def _clients(url: str, viser_port: int, n_viser: int, token: str, sid: int, stop_at: float, out: Any) -> None:
     """The dashboard stream and the viser clients, until ``stop_at`` (time.time()); reports to ``out``."""
     import websockets
+    from websockets.typing import Subprotocol
 
     async def sse() -> list[tuple[float, int, float]]:
         got: list[tuple[float, int, float]] = []  # (arrival, iteration, tick t)
@@ -78,7 +79,7 @@ def _clients(url: str, viser_port: int, n_viser: int, token: str, sid: int, stop
     async def viser_client() -> tuple[int, int]:
         n, size = 0, 0
         async with websockets.connect(
-            f"ws://127.0.0.1:{viser_port}", subprotocols=["viser-v1.1.1"], max_size=None
+            f"ws://127.0.0.1:{viser_port}", subprotocols=[Subprotocol("viser-v1.1.1")], max_size=None
         ) as ws:
             while time.time() < stop_at:
                 try:
@@ -180,6 +181,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     import uvicorn
+    from pydantic import SecretStr
 
     from server.app import create_app
     from server.auth import service as auth_service
@@ -194,7 +196,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     settings = Settings(
         database_url=f"sqlite:///{tmp / 'phri.db'}",
         data_dir=tmp,
-        secret_key="bench-live",
+        secret_key=SecretStr("bench-live"),
         viser_port=viser_port,
         realtime_rest_s=args.rest_s,
         argon2_time_cost=1,

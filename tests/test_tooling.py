@@ -1,5 +1,5 @@
-"""The project stays lint-clean (ruff, everywhere) and its packages type-clean (mypy on controller and
-server); both configured in pyproject.toml."""
+"""The project stays lint-clean (ruff, everywhere) and its packages type-clean (mypy on controller, server and
+benchmarks); both configured in pyproject.toml."""
 
 from __future__ import annotations
 
@@ -19,6 +19,6 @@ def test_ruff() -> None:
     assert res.returncode == 0, res.stdout + res.stderr
 
 
-def test_mypy_controller_and_server() -> None:
+def test_mypy() -> None:
     res = _run("mypy")
     assert res.returncode == 0, res.stdout + res.stderr
