@@ -93,8 +93,6 @@ def check_trajectory(t_s: Any, x_m: Any, *, field: str = "demonstration", dims: 
 
 #: one demonstrated movement lasts at most this long [s] (a longer one is not one movement: times in ms?)
 MAX_DEMONSTRATION_S = 60.0
-#: the handle's speed limit (``RobotParams.max_speed_m_s``, the safety supervisor's) [m/s]
-MAX_DEMONSTRATION_SPEED_M_S = 1.5
 #: a start or goal this far from the others' (median) is marked [m], unless they scatter more
 DEMONSTRATION_POSITION_TOL_M = 0.01
 #: a duration this many times longer or shorter than the others' (median) is marked
@@ -102,15 +100,19 @@ DEMONSTRATION_DURATION_RATIO = 1.3
 
 
 def check_demonstration(t: NDArray[np.float64], x: NDArray[np.float64], *, field: str = "demonstration",
-                        max_speed_m_s: float = MAX_DEMONSTRATION_SPEED_M_S) -> None:
+                        max_speed_m_s: float | None = None) -> None:
     """Reject a trajectory no arm on the H-MAN can have made (after :func:`check_trajectory`).
 
     ``t`` (n,) [s], ``x`` (n, dims) [m]. Raises an error naming ``{field}.t_s`` when it lasts
     longer than :data:`MAX_DEMONSTRATION_S` (one movement, not a minute of them), or
-    ``{field}.x_m`` when it moves faster than the handle may (:data:`MAX_DEMONSTRATION_SPEED_M_S`),
-    the speed read over 20 ms steps (or the sampling interval, if coarser) so that one sample's
-    jitter is not taken for a speed.
+    ``{field}.x_m`` when it moves faster than the handle may (``max_speed_m_s``, by default the
+    safety supervisor's ``RobotParams.max_speed_m_s``), the speed read over 20 ms steps (or the
+    sampling interval, if coarser) so that one sample's jitter is not taken for a speed.
     """
+    if max_speed_m_s is None:
+        from controller.hman import RobotParams  # local, as in check_trajectory
+
+        max_speed_m_s = RobotParams().max_speed_m_s
     duration = float(t[-1] - t[0])
     if duration > MAX_DEMONSTRATION_S:
         raise TimeGridError(f"{field}.t_s", f"lasts {duration:.1f} s; one movement lasts at most "
