@@ -604,6 +604,22 @@ def _on_grid(memo: dict, phase: NDArray[np.float64], extra: Any, compute, *, obj
     return recall_by_identity(memo, (phase, *objs), extra, frozen, 8)
 
 
+def _basis_blocks(M: NDArray[np.float64], b: NDArray[np.float64], C: NDArray[np.float64], st: dict[str, Any],
+                  dims: int, nk: int, nb: int) -> None:
+    """The phase basis' blocks of best's normal equations, written into ``M`` (..., p, p) and ``b``
+    (..., p) — one system or a batch alike — from ``C = d^T W B`` (..., dims, nb) and the stacked
+    bins' ``BWB``, ``BWf``: per axis ``a`` the cross terms with the stiffness unknowns, ``B^T W B``
+    and ``B^T W f_a``."""
+    E = _K_MAPS[dims]  # (dims, dims, nk): row a maps d to the unknowns of f_a
+    for a in range(dims):
+        blk = slice(nk + a * nb, nk + (a + 1) * nb)
+        cross = -(np.swapaxes(C, -1, -2) @ E[a])  # (..., nb, nk)
+        M[..., blk, :nk] = cross
+        M[..., :nk, blk] = np.swapaxes(cross, -1, -2)
+        M[..., blk, blk] = st["BWB"]
+        b[..., blk] = st["BWf"][:, a]
+
+
 #: the phase grid best plans on (read-only: plans, the tracking-error memory and the tracker share it)
 _PLAN_PHASE = np.linspace(0.0, 1.0, 1001)
 _PLAN_PHASE.flags.writeable = False
@@ -883,14 +899,7 @@ class Best:
             M[:, :nk, :nk] += E[a].T @ S @ E[a]
             b[:, :nk] -= T[:, :, a] @ E[a]
         if nb:
-            C = np.swapaxes(d, 1, 2) @ st["WB"]  # (g, dims, nb)
-            for a in range(dims):
-                blk = slice(nk + a * nb, nk + (a + 1) * nb)
-                cross = -np.swapaxes(C, 1, 2) @ E[a]  # (g, nb, nk)
-                M[:, blk, :nk] = cross
-                M[:, :nk, blk] = np.swapaxes(cross, 1, 2)
-                M[:, blk, blk] = st["BWB"]
-                b[:, blk] = st["BWf"][:, a]
+            _basis_blocks(M, b, np.swapaxes(d, 1, 2) @ st["WB"], st, dims, nk, nb)
         return M, b
 
     @staticmethod
@@ -913,15 +922,7 @@ class Best:
             M[:3, :3] = ((s00, s01, 0.0), (s01, s00 + s11, s01), (0.0, s01, s11))
             b[:3] = (-T[0, 0], -(T[1, 0] + T[0, 1]), -T[1, 1])
         if nb:
-            C = d.T @ st["WB"]  # (dims, nb)
-            E = _K_MAPS[dims]
-            for a in range(dims):
-                blk = slice(nk + a * nb, nk + (a + 1) * nb)
-                cross = -(C.T @ E[a])  # (nb, nk)
-                M[blk, :nk] = cross
-                M[:nk, blk] = cross.T
-                M[blk, blk] = st["BWB"]
-                b[blk] = st["BWf"][:, a]
+            _basis_blocks(M, b, d.T @ st["WB"], st, dims, nk, nb)
         return M[None], b[None]
 
     def _solve_normal(self, task: Task, state, M, b, fWf: float, w_sum: float):

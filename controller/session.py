@@ -312,8 +312,8 @@ def _clamped(
     """
     held = None
     if plan.get("held") is not None:
-        mask = np.interp(phase_of_tick, np.asarray(plan["phase"], dtype=float), np.asarray(plan["held"], dtype=float))
-        held = mask > 0.5 if np.any(mask > 0.5) else None
+        mask = np.interp(phase_of_tick, np.asarray(plan["phase"], dtype=float), np.asarray(plan["held"], dtype=float)) > 0.5
+        held = mask if mask.any() else None
     clamped = clamp_to_workspace(x_r)
     if np.array_equal(clamped, x_r):
         return x_r, v_r, a_r, held
