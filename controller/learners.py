@@ -532,7 +532,7 @@ def _probe(phase: NDArray[np.float64], dims: int, n_basis: int, amplitude_m: flo
     cycles = max(6, math.ceil(0.65 * n_basis))
     ph = np.clip(phase, 0.0, 1.0)
     u = np.clip(3.0 * np.minimum(ph, 1.0 - ph), 0.0, 1.0)
-    window = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))  # minimum-jerk rise (ilc Eq. (39))
+    window = minimum_jerk_position(u, np.zeros(1), np.ones(1), 1.0)[:, 0]  # a minimum-jerk rise from 0 to 1
     arg = 2.0 * np.pi * cycles * ph
     waves = np.stack([np.sin(arg), np.cos(arg)], axis=1)[:, :dims]
     return amplitude_m * window[:, None] * waves
