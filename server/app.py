@@ -90,6 +90,10 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
                 mod = _optional(f"server.{domain}.lifespan")
                 if mod is not None and hasattr(mod, "lifespan"):
                     await stack.enter_async_context(mod.lifespan(app))
+            # Unwound first: the sessions are asked to stop before any domain closes what they use
+            # (a session resting between movements would otherwise start its next one on a control
+            # loop the live domain has just shut down, and fail instead of being interrupted).
+            stack.callback(runner.begin_shutdown)
             # Everything made so far lives as long as the app: out of the collector's way, so a
             # full collection looks only at what requests and sessions allocate (it took ~100 ms
             # over the whole heap, a pause every few seconds under load).

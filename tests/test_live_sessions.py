@@ -159,6 +159,34 @@ def test_a_stop_during_the_rest_ends_the_session_at_once(db_url: str, tmp_path: 
         assert done["status"] == "stopped" and done["completed_iterations"] == 1
 
 
+def test_a_shutdown_during_the_rest_interrupts_the_session(db_url: str, tmp_path: Path) -> None:
+    """The server shuts down while the patient rests between movements, and the live domain's
+    cleanup outlasts the rest (viser's stop can take a second). The session must not start its next
+    movement on the control loop that cleanup has just closed: it is ``interrupted``, resumable,
+    with its completed iteration, not ``failed``."""
+    with live_api(db_url, tmp_path, rest_s=1.0) as api:
+        h = api.therapist()[1]
+        p, rx = setup_patient(api, h)
+        s = api.start_session(h, p["id"], rx["id"], pace="realtime", iterations=3)
+        bus = api.app.state.live.bus
+        until(lambda: (v := bus.view(s["id"])) and v["phase"] == "resting")
+        pool = api.app.state.live.pool
+        close = pool.close
+
+        def slow_close() -> None:
+            close()
+            time.sleep(1.5)  # the rest ends while the live domain is still closing
+
+        pool.close = slow_close  # type: ignore[method-assign]
+    with live_api(db_url, tmp_path, rest_s=1.0) as api:
+        done = api.session(h, s["id"])
+        assert done["status"] == "interrupted" and done["completed_iterations"] == 1, done
+        r = api.client.post(f"/api/v1/sessions/{s['id']}/resume", headers=h)
+        assert r.status_code == 202, r.text
+        done = api.wait(h, s["id"])
+        assert done["status"] == "completed" and [i["index"] for i in done["iterations"]] == [1, 2, 3]
+
+
 def test_a_dead_control_loop_interrupts_the_session_which_resumes(
     api: Api, therapist: dict[str, str]
 ) -> None:

@@ -169,13 +169,21 @@ class SessionRunner:
     def start(self) -> None:
         self._executor = ThreadPoolExecutor(max_workers=self._workers, thread_name_prefix="phri-session")
 
-    def shutdown(self) -> None:
-        """Stop every session; those that do not finish in time are marked ``interrupted``."""
+    def begin_shutdown(self) -> None:
+        """Ask every session to stop, without waiting; nothing new is accepted. The app calls this
+        before any domain's cleanup, so no session starts another iteration on a control loop or a
+        view that is being closed."""
         self._closing.set()
         with self._lock:
-            jobs = dict(self._jobs)
-        for job in jobs.values():
+            jobs = list(self._jobs.values())
+        for job in jobs:
             job.stop.set()
+
+    def shutdown(self) -> None:
+        """Stop every session; those that do not finish in time are marked ``interrupted``."""
+        self.begin_shutdown()
+        with self._lock:
+            jobs = dict(self._jobs)
         if self._executor is not None:
             self._executor.shutdown(wait=False, cancel_futures=True)
         futures = [j.future for j in jobs.values() if j.future is not None]
@@ -249,6 +257,12 @@ class SessionRunner:
                     claim, "interrupted", "the simulation process stopped unexpectedly; resume the session"
                 )
         except Exception as exc:
+            if claim is not None and self._closing.is_set():
+                # What the shutdown took away (a control loop closed under the session, a pool shut
+                # down) is no fault of the session: its stored iterations are intact and it resumes.
+                log.warning("session %s: ended by the shutdown (%s: %s)", session_id, type(exc).__name__, exc)
+                self._end(claim, "interrupted", "the server shut down during the session; resume the session")
+                return
             log.exception("session %s failed", session_id)
             if claim is not None:
                 self._fail(claim, exc)
