@@ -123,6 +123,12 @@ def performance_index(t: NDArray[np.float64], f_e: NDArray[np.float64], weight: 
 
 
 class Learner(Protocol):
+    """DESIGN.md §4. ``plan`` gives iteration j's reference, ``update`` learns from what it measured;
+    the state is the learner's JSON value. When the safety supervisor halted the attempts before
+    this one (a halted attempt leaves the state as it was), the session passes both calls the state
+    with ``_consecutive_halts`` (how many in a row) added; it is the session's count, not kept in
+    the state ``update`` returns."""
+
     method: str
 
     def init(self, task: Task, options: dict[str, Any]) -> dict[str, Any]: ...
@@ -1144,7 +1150,12 @@ class Best:
         # (an iteration lasted more than 1 % longer or shorter than planned): with a steady
         # tempo the clock is the better phase estimate (no sensor noise in it).
         tempo_varies = any(abs(T / task.iteration_s - 1.0) > 0.01 for T in state.get("durations", []))
-        tracking = state["phase_tracking"] and state["K"] is not None and tempo_varies
+        # An identification attempt the safety supervisor halted (a stiff arm moving at a tempo far
+        # from the window's: the robot held it back with over 20 N) is retried with the phase
+        # tracked from the handle force on the prior stiffness, so the reference follows the
+        # patient. Only then: on tempo, the clock identifies the arm better (no tremor or noise in it).
+        retried = ident and state.get("_consecutive_halts", 0) > 0
+        tracking = state["phase_tracking"] and (retried or (state["K"] is not None and tempo_varies))
         if state.get("comp") is not None and not tracking:
             # the impedance loop's own repeatable tracking error, learned phase by phase (at a
             # steady tempo only: it was measured at one tempo and would be wrong at another)
@@ -1158,6 +1169,9 @@ class Best:
 
     def update(self, task: Task, state: dict[str, Any], meas: Measurement) -> dict[str, Any]:
         state = dict(state)
+        # an identification retried after a halt was phase-tracked (plan): its handle error is the
+        # patient pulling against a re-timed reference, not the loop's repeatable lag
+        tracked_identification = self._identifying(state) and state.get("_consecutive_halts", 0) > 0
         T = meas.duration_s
         phase = meas.t / T if T > 0 else meas.t
         n_bins = min(state["n_bins"], meas.t.shape[0])
@@ -1175,7 +1189,7 @@ class Best:
         # error it leaves decays over the whole movement; it repeats, so it is learned. With the
         # reference x_r = x* - c_j the handle misses x* by r_j = e_j - c_j; the integral update
         # c_{j+1} = c_j + r_j is c_{j+1} = e_j = (x - x_r)(phi). Positions only: no force noise.
-        if not meas.stopped:
+        if not meas.stopped and not tracked_identification:
             # read at phase 0 from the first sample, not the first bin: the error there is the
             # handle's start against the reference's, which the next plan shares; extrapolated from
             # the bin a few milliseconds in it would grow by the reference's rise every iteration

@@ -122,7 +122,12 @@ class SessionRun:
         sc, task = self.scenario, self.task
         index = self.completed + 1
         rng = self._rng(index)
-        plan = self.learner.plan(task, self._state)
+        state = self._state
+        if self.consecutive_halts:
+            # a retry after safety halts: the learner is told how many in a row (its state is as
+            # before them; the count is the session's, saved beside it, so a resume plans alike)
+            state = {**state, "_consecutive_halts": self.consecutive_halts}
+        plan = self.learner.plan(task, state)
         r = sc.patient.draw_speed_factor(rng)
         t = task.grid(sc.iteration_s * r)
         real = sc.patient.realize(t, r, rng)
@@ -180,6 +185,7 @@ class SessionRun:
 
     def _complete(self, prep: PreparedIteration, res: IterationResult) -> dict[str, Any]:
         record = self._record(prep, res)
+        retried = self.consecutive_halts  # halted attempts before this one
         if res.stopped and res.stop_reason != "stop":
             self.consecutive_halts += 1
             record["consecutive_halts"] = self.consecutive_halts
@@ -192,7 +198,9 @@ class SessionRun:
         if not res.stopped:
             meas = Measurement(res.time, res.position, res.force_measured, res.force_desired, res.reference,
                                prep.plan.prescribed, False)
-            self._state = self.learner.update(self.task, self._state, meas)
+            state = self._state if not retried else {**self._state, "_consecutive_halts": retried}
+            self._state = self.learner.update(self.task, state, meas)
+            self._state.pop("_consecutive_halts", None)
             self.completed += 1
             self._state["_completed"] = self.completed
         return record

@@ -120,3 +120,66 @@ def test_a_resumed_retry_draws_what_the_uninterrupted_run_draws() -> None:
         _same(a, b)
     assert resumed.learner_state() == straight.learner_state()
     assert resumed.consecutive_halts == 0  # a completed iteration ends the run of halts
+
+
+# -- best: a halted identification is retried following the patient ------------------------------
+# A stiff arm (400 N/m) whose reach lasts 25 % less than the 1.5 s window: iteration 1's force-free
+# identification, timed by the clock, holds the hand back with over 20 N and is halted. The retry is
+# told it is one (``_consecutive_halts``) and tracks the phase from the handle force on the prior
+# stiffness, so the reference follows the patient; its handle error is not learned as the loop's lag.
+# Oracle: the same session without phase tracking gives up after three halts.
+
+
+def _stiff_fast(**options: Any) -> dict[str, Any]:
+    return {
+        "seed": 3,
+        "dims": 1,
+        "iterations": 6,
+        "iteration_s": 1.5,
+        "learner": {"method": "best", "options": options},
+        "patient": {
+            "stiffness_n_per_m": 400.0,
+            "motion": {"kind": "minimum_jerk", "start_m": [0.02], "goal_m": [0.25], "duration_s": 1.125},
+            "speed_variation": 0.0,
+            "sensor_noise_n": 0.3,
+        },
+        "prescription": {
+            "mode": "assistive",
+            "profile": {"kind": "sine", "amplitude_n": 3.0, "omega_rad_s": float(np.pi / 1.125)},
+        },
+    }
+
+
+def test_best_retries_a_halted_identification_following_the_patient() -> None:
+    run = SessionRun(_stiff_fast())
+    first = run.run_iteration()
+    assert (first["index"], first["phase"], first["stop_reason"]) == (1, "identification", "force")
+    retry = run.prepare()
+    assert retry.plan.phase == "identification" and retry.plan.plan["tracking"]
+    records = [first]
+    while run.completed < run.total:
+        records.append(run.run_iteration())
+    assert [r["stopped"] for r in records] == [True] + [False] * 6  # one halt, then every iteration
+    assert max(abs(float(np.max(r["traces"]["f_true_n"]))) for r in records[1:]) < 20.0
+    assert records[-1]["true_force_error_rms_n"] < 0.1
+    assert abs(run.estimates()["stiffness_n_per_m"] - 400.0) < 20.0
+    assert "_consecutive_halts" not in run.state  # the session's count, told, not kept
+
+    # a resume after the halt plans the same tracked retry: the records are the uninterrupted run's
+    halted = SessionRun(_stiff_fast())
+    halted.run_iteration()
+    resumed = SessionRun(_stiff_fast(), learner_state=_saved(halted))
+    rest = []
+    while resumed.completed < resumed.total:
+        rest.append(resumed.run_iteration())
+    for a, b in zip(rest, records[1:], strict=True):
+        _same(a, b)
+    assert "_consecutive_halts" not in resumed.state
+
+
+def test_without_phase_tracking_the_stiff_fast_patient_ends_the_session() -> None:
+    run = SessionRun(_stiff_fast(phase_tracking=False))
+    with pytest.raises(SafetyLimitError, match=r"halted 3 iterations in a row \(force\)"):
+        while run.completed < run.total:
+            run.run_iteration()
+    assert run.completed == 0
