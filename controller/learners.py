@@ -1138,8 +1138,13 @@ class Best:
         target = clamp_to_workspace(x)
         moved = target != x  # where the prescription would take the target off the plate
         x = target
+        # A law non-zero at the start is met from the first tick: the session rests the handle at
+        # this reference's start during the rest before the movement (the arm pre-loaded, see
+        # session._rest_position), so the target keeps its own start. Otherwise it leaves from
+        # where the handle starts.
+        preload = not ident and task.prescription.active and bool(np.any(f[0]))
         d0 = self._x0(task, state) - x[0]
-        if d0.any():
+        if d0.any() and not preload:
             x = x + np.multiply.outer(self._taper(phase, state["n_basis"]), d0)
         params: dict[str, Any] = {"stiffness_n_per_m": K.tolist() if task.dims == 2 else float(K[0, 0])}
         if task.dims == 1:
@@ -1177,7 +1182,11 @@ class Best:
         n_bins = min(state["n_bins"], meas.t.shape[0])
         ph, (x, f, e), w = _bin_average(phase, [meas.x, meas.f_h, _difference(meas.x, meas.x_r)], n_bins)
         # arrays in memory; the saved state is JSON (SessionRun.learner_state)
-        x0 = np.asarray(meas.x[0], dtype=float)  # where the handle started (at rest: where the hand meant to be)
+        if meas.prescribed and np.any(meas.f_d[0]):
+            # a pre-loaded start (plan): the handle rested off the hand, which rests where it did
+            x0 = self._x0(task, state)
+        else:
+            x0 = np.asarray(meas.x[0], dtype=float)  # where the handle started (at rest: where the hand meant to be)
         entry = {"phase": ph, "x": x, "f": f, "w": w / w.sum(), "x0": x0}
         # the newest ``memory`` iterations: enough to average the noise, and the state (and so a
         # saved session) stays bounded in size

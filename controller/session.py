@@ -29,6 +29,7 @@ from controller.hman import (
     IterationInputs,
     IterationResult,
     IterationStepper,
+    RobotParams,
     clamp_to_workspace,
     simulate_iteration,
 )
@@ -146,10 +147,13 @@ class SessionRun:
                 ph_tab = np.asarray(plan.plan["phase"], dtype=float)
                 zeros = np.zeros((ph_tab.shape[0], task.dims))
                 table = np.asarray(desired_on(ph_tab * float(plan.plan["duration_s"]), zeros, zeros))
+            x_plan = np.asarray(plan.plan["x"])
+            f_0 = table[0] if table is not None else np.asarray(desired_on(t[:1], x_plan[:1], np.zeros_like(x_plan[:1])))[0]
+            x0 = _rest_position(sc.robot, sc.patient.stiffness, real.x_h[0], clamp_to_workspace(x_plan[:1])[0], f_0)
             x_r, v_r, a_r, _f, phi_ticks = tracked_reference(
-                sc.robot, np.asarray(plan.plan["phase"]), np.asarray(plan.plan["x"]), np.asarray(plan.plan["x_h"]),
+                sc.robot, np.asarray(plan.plan["phase"]), x_plan, np.asarray(plan.plan["x_h"]),
                 np.asarray(plan.plan["stiffness"]), plan.plan["duration_s"], desired_on, t, real.x_h,
-                real.f_tremor, real.noise, sc.patient.stiffness, real.x_h[0], force_of_phase=table,
+                real.f_tremor, real.noise, sc.patient.stiffness, x0, force_of_phase=table,
             )
         else:
             key = (plans.plan_key(plan.plan), plan.prescribed, t.shape[0], float(t[-1]))
@@ -164,8 +168,10 @@ class SessionRun:
         if plan.plan.get("tracking"):
             x_r, v_r, a_r, held = _clamped(x_r, v_r, a_r, plan.plan, phi_ticks)
             f_d = _f  # the tracker's f_d: the law is read on the nominal path, not on the (clamped) reference
+        else:
+            x0 = _rest_position(sc.robot, sc.patient.stiffness, real.x_h[0], x_r[0], f_d[0])
         inputs = IterationInputs(t, x_r, v_r, a_r, f_d, real.x_h, real.f_tremor, real.noise, sc.patient.stiffness)
-        return PreparedIteration(index, plan, inputs, real.x_h[0].copy(), r, held)
+        return PreparedIteration(index, plan, inputs, x0, r, held)
 
     def run_iteration(self, *, stop_at: int | None = None) -> dict[str, Any]:
         """Run the next iteration as fast as possible; returns its record (see :meth:`_record`)."""
@@ -297,6 +303,30 @@ class SessionRun:
             "t_s": t[::step].tolist(),
             "x_m": x[::step].tolist(),
         }
+
+
+def _rest_position(
+    robot: RobotParams, stiffness: np.ndarray, x_h0: np.ndarray, x_r0: np.ndarray, f_d0: np.ndarray
+) -> np.ndarray:
+    """Where the handle rests when the movement starts [m], (dims,).
+
+    During the rest before a movement the robot brings its impedance loop to the iteration's first
+    setpoint: the reference ``x_r0`` with the prescribed force ``f_d0`` fed forward (Eqs. (10)-(12)),
+    against the hand resting at ``x_h0``. The handle settles where they balance,
+    ``(m k_d I + K_h) x = m k_d x_r0 + K_h x_h0 - f_d0``: a law non-zero at t = 0 is then felt from
+    the first tick (the arm is pre-loaded), instead of being built up after the start. The pre-load
+    is bounded by the robot's force limit (``max_force_n``). A setpoint at the hand with no force
+    leaves the handle at the hand, exactly.
+    """
+    if not f_d0.any() and np.array_equal(x_r0, x_h0):
+        return x_h0.copy()
+    k_loop = robot.mass_kg * robot.kd
+    x = np.linalg.solve(k_loop * np.eye(x_h0.shape[0]) + stiffness, k_loop * x_r0 + stiffness @ x_h0 - f_d0)
+    f_h = stiffness @ (x_h0 - x)
+    peak = float(np.linalg.norm(f_h))
+    if peak > robot.max_force_n:
+        x = x_h0 + (x - x_h0) * (robot.max_force_n / peak)
+    return x
 
 
 def _clamped(
