@@ -306,3 +306,18 @@ def test_a_realtime_loop_process_locks_its_memory(proc: L.LoopProcess) -> None:
         assert locked_kb > 10_000  # numpy, scipy and the interpreter: tens of MB
     else:
         assert locked_kb == 0
+
+
+def test_the_loop_process_runs_blas_on_one_thread(proc: L.LoopProcess) -> None:
+    """A SCHED_FIFO loop whose BLAS call waits on OpenBLAS's worker threads can starve them (a loop
+    process hung in the warm-up's ``expm`` for over 60 s and the session failed): the loop limits
+    BLAS to its own thread before it takes the real-time priority. Oracle: this process's own BLAS
+    runs more threads on a multi-core machine (with no ``OPENBLAS_NUM_THREADS`` set)."""
+    from threadpoolctl import threadpool_info
+
+    import controller.hman  # noqa: F401  (scipy's OpenBLAS as well as numpy's)
+
+    assert proc.blas_threads == 1
+    here = max((int(lib.get("num_threads", 1)) for lib in threadpool_info()), default=1)
+    if (os.cpu_count() or 1) > 1 and "OPENBLAS_NUM_THREADS" not in os.environ:
+        assert here > 1  # the limit is the loop's own, not inherited

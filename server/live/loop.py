@@ -263,6 +263,23 @@ def set_priority(priority: str) -> str:
     return "normal"
 
 
+def single_threaded_blas() -> int:
+    """Limit BLAS and OpenMP to the calling thread; returns the most threads any of them now uses.
+
+    Under ``SCHED_FIFO`` a BLAS call (the warm-up's ``expm``) that hands work to OpenBLAS's worker
+    threads and spins until they answer can starve them: on this 2-core machine a loop process
+    sometimes never became ready (stuck in ``scipy.linalg.expm`` for over 60 s, the session then
+    failed). A loop's matrices are 4 x 4 at most; one thread is all it needs."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    # the libraries the loop uses loaded first (numpy's and scipy's OpenBLAS: a limit holds for
+    # the libraries loaded when it is set)
+    import controller.hman  # noqa: F401
+
+    threadpool_limits(limits=1)
+    return max((int(lib.get("num_threads", 1)) for lib in threadpool_info()), default=1)
+
+
 def lock_memory() -> bool:
     """Keep every page of this process in RAM (``mlockall(MCL_CURRENT | MCL_FUTURE)``).
 
@@ -302,11 +319,12 @@ def _child_main(
 ) -> None:
     """The loop process: wait for an iteration, pace it, send back the stepper and the timing."""
     buf = np.frombuffer(raw, dtype=np.float64)
+    blas_threads = single_threaded_blas()
     got = set_priority(priority)
     if got == "realtime" and lock_memory():
         got = "realtime+mlock"
     warm_up(buf.shape[0], spin_s, ring_rows)
-    conn.send(("ready", os.getpid(), got))
+    conn.send(("ready", os.getpid(), got, blas_threads))
     while True:
         try:
             msg = conn.recv()
@@ -377,6 +395,7 @@ class LoopProcess:
         msg = self._recv()
         self.pid = int(msg[1])
         self.priority = str(msg[2])
+        self.blas_threads = int(msg[3])  # 1: see single_threaded_blas
 
     @property
     def alive(self) -> bool:
