@@ -144,14 +144,20 @@ def test_a_stop_halts_within_a_tick_and_keeps_the_completed_iterations(
     assert api.wait(therapist, s["id"])["status"] == "stopped"
 
 
+def resting_session(api: Api) -> tuple[dict[str, str], dict[str, Any]]:
+    """A realtime session of 3 movements, resting after its first; the therapist's headers and it."""
+    h = api.therapist()[1]
+    p, rx = setup_patient(api, h)
+    s = api.start_session(h, p["id"], rx["id"], pace="realtime", iterations=3)
+    bus = api.app.state.live.bus
+    until(lambda: (v := bus.view(s["id"])) and v["phase"] == "resting")
+    return h, s
+
+
 def test_a_stop_during_the_rest_ends_the_session_at_once(db_url: str, tmp_path: Path) -> None:
     with live_api(db_url, tmp_path, rest_s=3.0) as api:
-        h = api.therapist()[1]
-        p, rx = setup_patient(api, h)
-        s = api.start_session(h, p["id"], rx["id"], pace="realtime", iterations=3)
-        bus = api.app.state.live.bus
-        until(lambda: (v := bus.view(s["id"])) and v["phase"] == "resting")
-        assert bus.view(s["id"])["phase_left_s"] > 2.0
+        h, s = resting_session(api)
+        assert api.app.state.live.bus.view(s["id"])["phase_left_s"] > 2.0
         t_stop = time.monotonic()
         api.client.post(f"/api/v1/sessions/{s['id']}/stop", headers=h)
         done = api.wait(h, s["id"])
@@ -165,11 +171,7 @@ def test_a_shutdown_during_the_rest_interrupts_the_session(db_url: str, tmp_path
     movement on the control loop that cleanup has just closed: it is ``interrupted``, resumable,
     with its completed iteration, not ``failed``."""
     with live_api(db_url, tmp_path, rest_s=1.0) as api:
-        h = api.therapist()[1]
-        p, rx = setup_patient(api, h)
-        s = api.start_session(h, p["id"], rx["id"], pace="realtime", iterations=3)
-        bus = api.app.state.live.bus
-        until(lambda: (v := bus.view(s["id"])) and v["phase"] == "resting")
+        h, s = resting_session(api)
         pool = api.app.state.live.pool
         close = pool.close
 
