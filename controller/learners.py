@@ -998,7 +998,7 @@ class Best:
             pts = np.clip(np.array([m - h, m, m + h]), lo, hi)
             cost = evaluate(pts)
 
-    def _fit(self, task: Task, state) -> dict[str, Any]:
+    def _fit(self, task: Task, state, *, grid_points: int = 41) -> dict[str, Any]:
         state = dict(state)
         # every stored bin at once (the eta search re-reads the prior on all of them)
         stacked: dict[str, Any] = self._stacked(task, state) if state["prior"] is None else {}
@@ -1048,7 +1048,7 @@ class Best:
             else:
                 lo, hi = max(0.2, 0.4 * eta), min(30.0, 2.5 * eta)
                 # (the same bracket every session that starts from the same eta0: geomspace is slow)
-                grid = recall(_SEARCH_GRID_MEMO, (lo, hi, 41), lambda: np.geomspace(lo, hi, 41), 8)
+                grid = recall(_SEARCH_GRID_MEMO, (lo, hi, grid_points), lambda: np.geomspace(lo, hi, grid_points), 8)
             if k is None:
                 cost = evaluate(np.append(grid, eta))[:-1]
                 k = int(np.argmin(cost))
@@ -1207,7 +1207,11 @@ class Best:
             e_grid = np.stack([np.interp(_PLAN_PHASE, ph_e, e_e[:, d]) for d in range(task.dims)], axis=1)
             state["comp"] = e_grid.ravel()
         state["j"] += 1
-        return self._fit(task, state)
+        # A tracked identification follows the hand so closely that the force is little more than the
+        # probe's: the profile cost over eta then has a narrow dip at the patient's duration beside
+        # a broad shallow one, which the 41-point grid can miss (an 800 N/m arm 35 % slower than
+        # the window: 0.64 s found for 2.03 s). A 4x finer grid, on that one iteration (0.7 ms).
+        return self._fit(task, state, grid_points=161 if tracked_identification else 41)
 
 
 LEARNERS: dict[str, Learner] = {

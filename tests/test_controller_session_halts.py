@@ -130,7 +130,7 @@ def test_a_resumed_retry_draws_what_the_uninterrupted_run_draws() -> None:
 # Oracle: the same session without phase tracking gives up after three halts.
 
 
-def _stiff_fast(**options: Any) -> dict[str, Any]:
+def _stiff_fast(stiffness: float = 400.0, duration_s: float = 1.125, **options: Any) -> dict[str, Any]:
     return {
         "seed": 3,
         "dims": 1,
@@ -138,14 +138,14 @@ def _stiff_fast(**options: Any) -> dict[str, Any]:
         "iteration_s": 1.5,
         "learner": {"method": "best", "options": options},
         "patient": {
-            "stiffness_n_per_m": 400.0,
-            "motion": {"kind": "minimum_jerk", "start_m": [0.02], "goal_m": [0.25], "duration_s": 1.125},
+            "stiffness_n_per_m": stiffness,
+            "motion": {"kind": "minimum_jerk", "start_m": [0.02], "goal_m": [0.25], "duration_s": duration_s},
             "speed_variation": 0.0,
             "sensor_noise_n": 0.3,
         },
         "prescription": {
             "mode": "assistive",
-            "profile": {"kind": "sine", "amplitude_n": 3.0, "omega_rad_s": float(np.pi / 1.125)},
+            "profile": {"kind": "sine", "amplitude_n": 3.0, "omega_rad_s": float(np.pi / duration_s)},
         },
     }
 
@@ -175,6 +175,22 @@ def test_best_retries_a_halted_identification_following_the_patient() -> None:
     for a, b in zip(rest, records[1:], strict=True):
         _same(a, b)
     assert "_consecutive_halts" not in resumed.state
+
+
+def test_a_retried_identification_of_a_slow_stiff_arm_finds_its_duration() -> None:
+    """An 800 N/m arm whose reach lasts 2.025 s, 35 % past the 1.5 s window. Tracked, the reference
+    follows the hand so closely that the force is little more than the 2 mm probe's 1.6 N, and the
+    profile cost over the duration has a narrow dip at the truth beside a broad shallow one at the
+    bracket's short end: the retried identification searches a 4x finer grid (the 41-point one
+    settled on 0.64 s with K^ < 5 N/m, and the next iteration halted with 32 N)."""
+    run = SessionRun(_stiff_fast(800.0, 2.025))
+    records = []
+    while run.completed < run.total:
+        records.append(run.run_iteration())
+    assert [r["stopped"] for r in records] == [True] + [False] * 6
+    est = run.estimates()
+    assert abs(est["duration_s"] - 2.025) < 0.02 and abs(est["stiffness_n_per_m"] - 800.0) < 40.0
+    assert records[-1]["true_force_error_rms_n"] < 0.1
 
 
 def test_without_phase_tracking_the_stiff_fast_patient_ends_the_session() -> None:
