@@ -18,6 +18,8 @@ Studies
                 (:func:`irregular_path`), the paper's DMP gains and per-case Adam/RLS parameters.
 ``robustness``  tremor (1 N at 8 Hz) and speed variation (+-10 %, +-20 %) over several seeds on
                 ilc case 2, dmp case a and dmp case c: final true force error, mean +- sd.
+``tempo-        ilc case 2 on a stiff arm (400, 800 N/m) whose steady reach lasts 0.75x or 1.35x
+mismatch``      the 1 s window: which sessions the safety supervisor ends, and the final error.
 ==============  ==========================================================================
 
 Methods: the study's paper method (``paper-ilc`` or ``paper-dmp``), the baselines ``p2p-ilc``
@@ -62,7 +64,7 @@ import numpy as np
 __all__ = [
     "ILC_CASES", "DMP_CASES", "ILC_METHODS", "DMP_METHODS", "PAPER", "TARGETS",
     "irregular_path", "ilc_scenario", "dmp_scenario", "paper_scenarios", "run_session", "RunResult",
-    "study_ilc", "study_dmp", "study_robustness", "headline", "write_figures", "main",
+    "study_ilc", "study_dmp", "study_robustness", "study_tempo_mismatch", "headline", "write_figures", "main",
 ]
 
 # -- the papers' settings ------------------------------------------------------------------------
@@ -342,6 +344,38 @@ def study_dmp(*, iterations: int = DMP_ITERATIONS) -> list[RunResult]:
             for case in DMP_CASES for method in DMP_METHODS]
 
 
+#: A stiff arm moving at a steady tempo far from the window's (ilc case 2: its 1 s window and law,
+#: the arm's stiffness and the reach's duration changed): a first movement timed by the window
+#: holds the hand back with over 20 N, and the supervisor halts it.
+TEMPO_MISMATCH_STIFFNESS = (400.0, 800.0)
+TEMPO_MISMATCH_RATIOS = (0.75, 1.35)
+
+
+def tempo_mismatch_case(stiffness: float, ratio: float) -> str:
+    return f"{stiffness:.0f} N/m, reach {ratio:g}x the window"
+
+
+def study_tempo_mismatch() -> list[RunResult]:
+    """ilc case 2 on a stiff arm whose reach lasts ``ratio`` times the 1 s window, every method, seed 0.
+
+    ``best`` starts from its default prior, the window's duration: the question is a tempo off the
+    window (the ilc studies start it at the paper's ``eta_0 = 1.5 s`` to sit beside paper-ilc; a
+    0.75 s reach is then 2x faster than the prior, beyond what the phase tracker follows in one
+    movement, and the session ends)."""
+    runs = []
+    for k in TEMPO_MISMATCH_STIFFNESS:
+        for ratio in TEMPO_MISMATCH_RATIOS:
+            for method in ILC_METHODS:
+                sc = ilc_scenario("case2", method)
+                if method == "best":
+                    sc["learner"]["options"].pop("eta0", None)
+                sc["patient"]["stiffness_n_per_m"] = k
+                sc["patient"]["motion"]["duration_s"] = ETA_H_S * ratio
+                sc["description"] = f"ilc case 2 on a {k:.0f} N/m arm whose reach lasts {ETA_H_S * ratio:g} s"
+                runs.append(_run("tempo-mismatch", tempo_mismatch_case(k, ratio), method, 0, "noise", sc, False))
+    return runs
+
+
 def study_robustness(*, seeds: int = 5, quick: bool = False) -> list[RunResult]:
     """Tremor and speed variation on ilc case 2, dmp a and dmp c, every method, ``seeds`` seeds.
 
@@ -529,6 +563,25 @@ def headline(runs: list[RunResult]) -> dict[str, Any]:
                 table[condition][method] = cell
         if any(table.values()):
             out["robustness"][key] = table
+    # a stiff arm at a tempo far from the window's
+    mismatch = [r for r in runs if r.study == "tempo-mismatch"]
+    if mismatch:
+        out["tempo_mismatch"] = {}
+        for r in mismatch:
+            out["tempo_mismatch"].setdefault(r.case, {})[r.method] = {
+                "final_n": r.final_error(), "completed": len(r.completed()),
+                # (the halt that ends a session raises: it is not among the records)
+                "halts": sum(bool(it.get("stopped")) for it in r.iterations) + bool(r.summary.get("aborted")),
+                "aborted": r.summary.get("aborted"),
+            }
+        best = [(case, row["best"]) for case, row in out["tempo_mismatch"].items() if "best" in row]
+        bound = TARGETS["best_force_error_n"][1]
+        missed = [case for case, b in best if b["aborted"] or b["final_n"] is None or b["final_n"] > bound]
+        targets.append({"name": f"best completes every stiff-arm tempo-mismatch session, final error <= {bound} N "
+                                f"(ours; {len(best)} sessions)",
+                        "value": max((b["final_n"] for _, b in best if b["final_n"] is not None), default=None),
+                        "target": bound, "unit": "N", "pass": bool(best) and not missed,
+                        "failed_seeds": [{"seed": 0, "value_n": None, "aborted": case} for case in missed]})
     return out
 
 
@@ -852,6 +905,17 @@ def format_table(head: dict[str, Any]) -> str:
             cells = "".join(f"{_f(row[m]['mean'], '.3f'):>11s} ± {_f(row[m]['sd'], '.3f'):<6s}"
                             + ("*" if row[m].get("aborted") else " ") for m in methods if m in row)
             lines.append(f"  {condition:18s}" + cells)
+    if head.get("tempo_mismatch"):
+        lines.append("tempo mismatch, ilc case 2 on a stiff arm at a steady tempo off the 1 s window: "
+                     "final true force error RMS [N] (safety halts)")
+        methods = list(ILC_METHODS)
+        lines.append("  " + f"{'arm, reach':30s}" + "".join(f"{m:>18s}" for m in methods))
+        for case, row in head["tempo_mismatch"].items():
+            cells = "".join(
+                f"{('ended' if row[m]['aborted'] else _f(row[m]['final_n'], '.3f')) + ' (' + str(row[m]['halts']) + ')':>18s}"
+                for m in methods if m in row)
+            lines.append(f"  {case:30s}" + cells)
+        lines.append("  ended: the supervisor halted 3 movements in a row and the session gave up")
     lines.append("targets:")
     for t in head["targets"]:
         extra = ""
@@ -876,6 +940,7 @@ def main(out: Path, quick: bool = False) -> int:
     runs = study_ilc(eta_seeds=5 if quick else 20, mu_seeds=3 if quick else 10, iterations=6 if quick else ILC_STEP2)
     runs += study_dmp(iterations=6 if quick else DMP_ITERATIONS)
     runs += study_robustness(seeds=1 if quick else 5, quick=quick)
+    runs += study_tempo_mismatch()
     head = headline(runs)
     figures = write_figures(out, runs, head)
     summary = {

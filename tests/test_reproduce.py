@@ -108,3 +108,18 @@ def test_best_within_twice_the_target_at_20_percent_speed_variation(result, key)
     _, summary = result
     t = _target(summary, f"best within 2x of target at speed +-20 %, {key}")
     assert t["pass"], t
+
+
+def test_a_stiff_arm_off_the_windows_tempo_ends_the_window_timed_methods_not_best(result):
+    """The tempo-mismatch study: a 400 or 800 N/m arm whose steady reach lasts 0.75x or 1.35x the
+    window. Oracle: the methods whose first movement is timed by the window are halted three times
+    and give up; best, retrying its identification with the phase tracked, completes every one."""
+    _, summary = result
+    table = summary["headline"]["tempo_mismatch"]
+    assert len(table) == len(reproduce.TEMPO_MISMATCH_STIFFNESS) * len(reproduce.TEMPO_MISMATCH_RATIOS)
+    for case, row in table.items():
+        b = row["best"]
+        assert not b["aborted"] and b["completed"] == 12 and b["final_n"] <= 0.1, (case, b)
+        assert b["halts"] >= 1  # it was halted first: the study is the case it is about
+        assert row["fixed-impedance"]["aborted"] and row["fixed-impedance"]["halts"] == 3, (case, row)
+    assert _target(summary, "best completes every stiff-arm tempo-mismatch session")["pass"]
