@@ -211,6 +211,30 @@ def test_a_dead_control_loop_interrupts_the_session_which_resumes(
     assert api.app.state.live.pool.pids() != [pid]  # a new process paced the rest
 
 
+def test_a_control_loop_that_cannot_start_interrupts_the_session_which_resumes(
+    api: Api, therapist: dict[str, str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from server.live.loop import LoopError
+
+    pool = api.app.state.live.pool
+    acquire = pool.acquire
+
+    def refuse(timeout: float = 60.0) -> Any:
+        raise LoopError("the control-loop process did not start in 60 s")
+
+    monkeypatch.setattr(pool, "acquire", refuse)
+    p, rx = setup_patient(api, therapist)
+    s = api.start_session(therapist, p["id"], rx["id"], pace="realtime", iterations=2)
+    done = api.wait(therapist, s["id"])
+    assert done["status"] == "interrupted" and done["completed_iterations"] == 0, done
+    assert "could not be started" in done["error"] and "resume" in done["error"]
+    monkeypatch.setattr(pool, "acquire", acquire)
+    r = api.client.post(f"/api/v1/sessions/{s['id']}/resume", headers=therapist)
+    assert r.status_code == 202, r.text
+    done = api.wait(therapist, s["id"])
+    assert done["status"] == "completed" and [i["index"] for i in done["iterations"]] == [1, 2]
+
+
 def test_fast_sessions_are_not_paced(api: Api, therapist: dict[str, str]) -> None:
     p, rx = setup_patient(api, therapist, move_s=2.0)
     t0 = time.monotonic()

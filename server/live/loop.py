@@ -362,6 +362,15 @@ class LoopGone(LoopError, BrokenProcessPool):
     runner: like a crash, the session is ``interrupted`` with its stored iterations, and resumable."""
 
 
+class LoopUnavailable(LoopGone):
+    """No control loop could be had for an iteration (its process did not start, none became free):
+    the session is ``interrupted`` with its stored iterations, and resumable, as after a dead loop."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message)
+        self.session_note = f"the control loop could not be started ({message})"
+
+
 class LoopProcess:
     """A long-lived process that paces iterations, one at a time (``spawn``: no inherited threads)."""
 

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from server.live.bus import StateBus
-from server.live.loop import LoopError, LoopPool, LoopStats
+from server.live.loop import LoopError, LoopPool, LoopStats, LoopUnavailable
 
 log = logging.getLogger("phri.live")
 
@@ -130,7 +130,12 @@ class LivePacer:
         prep, stepper = run.begin_iteration()
         inp = prep.inputs
         self.bus.begin(sid, prep.index, inp.t, inp.x_h, inp.x_r, inp.f_d)
-        proc = self.pool.acquire()
+        try:
+            proc = self.pool.acquire()
+        except LoopError as exc:
+            if stop.is_set():  # a stop (or the shutdown) closed the pool under this iteration
+                return {"index": prep.index, "stopped": True, "stop_reason": "stop", "traces": {}}
+            raise LoopUnavailable(str(exc)) from exc
         try:
             stepper, stats, lateness = self._pace(proc, sid, stepper, inp.n_dims, stop)
         finally:

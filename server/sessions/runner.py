@@ -248,14 +248,13 @@ class SessionRunner:
             self._loop(claim, job.stop)
         except _Fenced:
             log.warning("session %s: taken over elsewhere; this runner stops writing to it", session_id)
-        except BrokenProcessPool:
-            # The worker died (killed, out of memory): like a crash, the stored iterations and
-            # learner state are intact, so the session can resume.
-            log.error("session %s: the simulation process died", session_id)
+        except BrokenProcessPool as exc:
+            # The worker died (killed, out of memory), or no process could be had: like a crash,
+            # the stored iterations and learner state are intact, so the session can resume.
+            log.error("session %s: the simulation process died or could not start (%s)", session_id, exc)
             if claim is not None:
-                self._end(
-                    claim, "interrupted", "the simulation process stopped unexpectedly; resume the session"
-                )
+                note = getattr(exc, "session_note", None) or "the simulation process stopped unexpectedly"
+                self._end(claim, "interrupted", f"{note}; resume the session")
         except Exception as exc:
             if claim is not None and self._closing.is_set():
                 # What the shutdown took away (a control loop closed under the session, a pool shut
