@@ -1104,6 +1104,10 @@ class Best:
     def _identifying(self, state) -> bool:
         return state["identification"] and state["K"] is None and state["j"] == 0
 
+    def _retried_identification(self, state) -> bool:
+        """Iteration 1's identification, tried again after the safety supervisor halted it."""
+        return self._identifying(state) and state.get("_consecutive_halts", 0) > 0
+
     def plan(self, task: Task, state: dict[str, Any]) -> Plan:
         phase = _PLAN_PHASE
         n = phase.shape[0]
@@ -1159,8 +1163,8 @@ class Best:
         # from the window's: the robot held it back with over 20 N) is retried with the phase
         # tracked from the handle force on the prior stiffness, so the reference follows the
         # patient. Only then: on tempo, the clock identifies the arm better (no tremor or noise in it).
-        retried = ident and state.get("_consecutive_halts", 0) > 0
-        tracking = state["phase_tracking"] and (retried or (state["K"] is not None and tempo_varies))
+        tracking = state["phase_tracking"] and (self._retried_identification(state)
+                                                or (state["K"] is not None and tempo_varies))
         if state.get("comp") is not None and not tracking:
             # the impedance loop's own repeatable tracking error, learned phase by phase (at a
             # steady tempo only: it was measured at one tempo and would be wrong at another)
@@ -1176,7 +1180,7 @@ class Best:
         state = dict(state)
         # an identification retried after a halt was phase-tracked (plan): its handle error is the
         # patient pulling against a re-timed reference, not the loop's repeatable lag
-        tracked_identification = self._identifying(state) and state.get("_consecutive_halts", 0) > 0
+        tracked_identification = self._retried_identification(state)
         T = meas.duration_s
         phase = meas.t / T if T > 0 else meas.t
         n_bins = min(state["n_bins"], meas.t.shape[0])

@@ -581,7 +581,8 @@ def headline(runs: list[RunResult]) -> dict[str, Any]:
                                 f"(ours; {len(best)} sessions)",
                         "value": max((b["final_n"] for _, b in best if b["final_n"] is not None), default=None),
                         "target": bound, "unit": "N", "pass": bool(best) and not missed,
-                        "failed_seeds": [{"seed": 0, "value_n": None, "aborted": case} for case in missed]})
+                        "failed_seeds": [{"seed": 0, "case": case, "value_n": b["final_n"], "aborted": b["aborted"]}
+                                         for case, b in best if case in missed]})
     return out
 
 
@@ -921,7 +922,7 @@ def format_table(head: dict[str, Any]) -> str:
         extra = ""
         if t.get("failed_seeds"):
             extra = "; failing seeds: " + ", ".join(
-                f"{f['seed']} ({'halted: ' + f['aborted'] if f['aborted'] else _f(f['value_n'], '.4g') + ' N'})"
+                f"{f.get('case', f['seed'])} ({'halted: ' + f['aborted'] if f['aborted'] else _f(f['value_n'], '.4g') + ' N'})"
                 for f in t["failed_seeds"])
         value = "—" if t["value"] is None else format(t["value"], ".4g")
         lines.append(f"  [{'ok' if t['pass'] else 'MISSED'}] {t['name']}: {value} (target {t['target']}){extra}")

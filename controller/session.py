@@ -123,12 +123,7 @@ class SessionRun:
         sc, task = self.scenario, self.task
         index = self.completed + 1
         rng = self._rng(index)
-        state = self._state
-        if self.consecutive_halts:
-            # a retry after safety halts: the learner is told how many in a row (its state is as
-            # before them; the count is the session's, saved beside it, so a resume plans alike)
-            state = {**state, "_consecutive_halts": self.consecutive_halts}
-        plan = self.learner.plan(task, state)
+        plan = self.learner.plan(task, _told_halts(self._state, self.consecutive_halts))
         r = sc.patient.draw_speed_factor(rng)
         t = task.grid(sc.iteration_s * r)
         real = sc.patient.realize(t, r, rng)
@@ -204,9 +199,8 @@ class SessionRun:
         if not res.stopped:
             meas = Measurement(res.time, res.position, res.force_measured, res.force_desired, res.reference,
                                prep.plan.prescribed, False)
-            state = self._state if not retried else {**self._state, "_consecutive_halts": retried}
-            self._state = self.learner.update(self.task, state, meas)
-            self._state.pop("_consecutive_halts", None)
+            self._state = self.learner.update(self.task, _told_halts(self._state, retried), meas)
+            self._state.pop("_consecutive_halts", None)  # (the session's count, not the learner's)
             self.completed += 1
             self._state["_completed"] = self.completed
         return record
@@ -303,6 +297,13 @@ class SessionRun:
             "t_s": t[::step].tolist(),
             "x_m": x[::step].tolist(),
         }
+
+
+def _told_halts(state: dict[str, Any], halts: int) -> dict[str, Any]:
+    """The learner's state as ``plan`` and ``update`` are given it: after safety halts in a row,
+    with ``_consecutive_halts`` added (the learner's own state is as before them; the count is the
+    session's, saved beside it, so a resumed session plans and learns alike)."""
+    return {**state, "_consecutive_halts": halts} if halts else state
 
 
 def _rest_position(

@@ -75,3 +75,9 @@ def test_fit_dmp_example():
     result = _load("fit_dmp").main()
     assert result["rms_error_m"] < 0.002  # within the demonstrations' 2 mm motor variability
     assert result["goal_gap_m"] < 0.002
+
+
+def test_stiff_tempo_sweep_example():
+    table = _load("stiff_tempo_sweep").main()
+    cells = [c for row in table.values() for c in row]
+    assert len(cells) == 24 and all(c.startswith("ok") for c in cells), table

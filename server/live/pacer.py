@@ -96,6 +96,11 @@ class LoopTiming:
         }
 
 
+def _stopped(index: int) -> dict[str, Any]:
+    """The record of an iteration a stop ended before its movement began (nothing to store)."""
+    return {"index": index, "stopped": True, "stop_reason": "stop", "traces": {}}
+
+
 class LivePacer:
     """Paces realtime sessions (the runner's ``Pacer`` protocol)."""
 
@@ -126,7 +131,7 @@ class LivePacer:
         if self.rest_s > 0 and self.bus.paced_count(sid) > 0:
             self.bus.resting(sid, self.rest_s)
             if stop.wait(self.rest_s):
-                return {"index": run.completed + 1, "stopped": True, "stop_reason": "stop", "traces": {}}
+                return _stopped(run.completed + 1)
         prep, stepper = run.begin_iteration()
         inp = prep.inputs
         self.bus.begin(sid, prep.index, inp.t, inp.x_h, inp.x_r, inp.f_d)
@@ -134,7 +139,7 @@ class LivePacer:
             proc = self.pool.acquire()
         except LoopError as exc:
             if stop.is_set():  # a stop (or the shutdown) closed the pool under this iteration
-                return {"index": prep.index, "stopped": True, "stop_reason": "stop", "traces": {}}
+                return _stopped(prep.index)
             raise LoopUnavailable(str(exc)) from exc
         try:
             stepper, stats, lateness = self._pace(proc, sid, stepper, inp.n_dims, stop)
